@@ -1,0 +1,215 @@
+"""Virtual contacts and collision spheres derived from a hand's primitive geoms.
+
+DESIGN: what can be derived from geometry is derived, not hand-typed. The
+metadata only says, per body, which side is palmar (a normal in the body frame)
+and how many contacts to put there; the points themselves come from the body's
+collision geoms (capsule, cylinder, box, sphere) as compiled by MuJoCo.
+
+Collision spheres cover every collision geom: capsules and cylinders by spheres
+of their radius along the axis, boxes by spheres of their smallest half-size on
+a grid over the other two axes, spheres as themselves. Spacing is at most half a
+radius along capsules and cylinders (the union's surface lies within 3.2 % of a
+radius, 1 - cos(asin(1/4)), inside the primitive's surface) and one radius on
+boxes (within 13.4 %); spheres never reach outside their primitive.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from stages.errors import HandSpecError
+from stages.hand_metadata import ContactSpec, SphereSpec
+from stages.kinematics import quat_to_matrix_np
+
+_CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+_CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
+_SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+_NAMES = {_CAPSULE: "capsule", _CYLINDER: "cylinder", _BOX: "box", _SPHERE: "sphere"}
+
+SPACING_PER_RADIUS = 0.5  # sphere centre spacing / radius along capsules and cylinders
+BOX_SPACING_PER_RADIUS = 1.0  # coarser on boxes (palms): their spheres are many
+
+
+@dataclass(frozen=True)
+class BodyPoints:
+    """Points fixed on bodies: ``body`` (k,), ``point`` (k, 3) m and ``normal`` (k, 3) in body frames."""
+
+    body: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+
+
+@dataclass(frozen=True)
+class BodySpheres:
+    """Spheres fixed on bodies: ``body`` (k,), ``center`` (k, 3) m in body frames, ``radius`` (k,) m."""
+
+    body: np.ndarray
+    center: np.ndarray
+    radius: np.ndarray
+
+
+def collision_geoms(model: mujoco.MjModel, body: int) -> list[int]:
+    """Ids of the geoms of ``body`` that take part in collisions."""
+    return [
+        g
+        for g in range(model.ngeom)
+        if int(model.geom_bodyid[g]) == body
+        and (int(model.geom_contype[g]) or int(model.geom_conaffinity[g]))
+    ]
+
+
+def _grid(k: int, half_u: float, half_v: float) -> np.ndarray:
+    """``k`` points (k, 2) spread over a rectangle of half sizes (half_u, half_v), inset by half a cell."""
+    best = min(
+        (d for d in range(1, k + 1) if k % d == 0),
+        key=lambda d: abs(math.log((d / (k // d)) / max(half_u / max(half_v, 1e-9), 1e-9))),
+    )
+    nu, nv = best, k // best
+    u = (np.arange(nu) + 0.5) / nu * 2 - 1
+    v = (np.arange(nv) + 0.5) / nv * 2 - 1
+    uu, vv = np.meshgrid(u * half_u, v * half_v, indexing="ij")
+    return np.stack([uu.ravel(), vv.ravel()], axis=-1)
+
+
+def _side_points(gtype: int, size: np.ndarray, d: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` surface points and normals of a primitive (geom frame) on its side facing ``d``."""
+    if gtype == _SPHERE:
+        return np.repeat((size[0] * d)[None], k, 0), np.repeat(d[None], k, 0)
+    if gtype in (_CAPSULE, _CYLINDER):
+        r, h = float(size[0]), float(size[1])
+        axial = d[2]
+        if gtype == _CYLINDER and abs(axial) > 0.7:
+            # Facing an end cap: points on a ring of half the radius.
+            n = np.array([0.0, 0.0, math.copysign(1.0, axial)])
+            ang = 2 * math.pi * (np.arange(k) + 0.5) / k
+            ring = 0.0 if k == 1 else 0.5 * r
+            pts = np.stack([ring * np.cos(ang), ring * np.sin(ang), np.full(k, n[2] * h)], -1)
+            return pts, np.repeat(n[None], k, 0)
+        radial = np.array([d[0], d[1], 0.0])
+        if np.linalg.norm(radial) < 1e-6:
+            raise HandSpecError(f"contact normal {d.tolist()} is along a {_NAMES[gtype]}'s axis")
+        radial /= np.linalg.norm(radial)
+        s = (np.arange(k) + 0.5) / k * 2 - 1
+        pts = np.stack([np.zeros(k), np.zeros(k), s * h], -1) + r * radial
+        return pts, np.repeat(radial[None], k, 0)
+    if gtype == _BOX:
+        axis = int(np.argmax(np.abs(d)))
+        n = np.zeros(3)
+        n[axis] = math.copysign(1.0, d[axis])
+        u, v = [i for i in range(3) if i != axis]
+        uv = _grid(k, float(size[u]), float(size[v]))
+        pts = np.zeros((k, 3))
+        pts[:, axis] = n[axis] * size[axis]
+        pts[:, u], pts[:, v] = uv[:, 0], uv[:, 1]
+        return pts, np.repeat(n[None], k, 0)
+    raise HandSpecError(f"geom type {gtype} is not a primitive")
+
+
+def derive_contacts(
+    model: mujoco.MjModel, specs: tuple[ContactSpec, ...], body_index: dict[str, int]
+) -> BodyPoints:
+    """Virtual contacts (body-frame points and outward normals) from the contact specs."""
+    bodies, points, normals = [], [], []
+    for spec in specs:
+        if spec.body not in body_index:
+            raise HandSpecError(f"contacts: unknown body {spec.body!r}: expected one of {list(body_index)}")
+        b = body_index[spec.body]
+        geoms = collision_geoms(model, b)
+        if spec.geoms is not None:
+            names = {model.geom(g).name: g for g in geoms}
+            missing = [g for g in spec.geoms if g not in names]
+            if missing:
+                raise HandSpecError(
+                    f"contacts.{spec.body}.geoms: {missing} are not collision geoms of the body: "
+                    f"expected some of {list(names)}"
+                )
+            geoms = [names[g] for g in spec.geoms]
+        geoms = [g for g in geoms if int(model.geom_type[g]) in _NAMES]
+        if not geoms:
+            raise HandSpecError(f"contacts.{spec.body}: the body has no primitive collision geom")
+        # Place all of the body's contacts on the primitive whose facing side is widest.
+        g = max(geoms, key=lambda g: float(np.prod(np.sort(model.geom_size[g])[-2:])))
+        R = quat_to_matrix_np(model.geom_quat[g])
+        d_geom = R.T @ spec.normal
+        p, n = _side_points(int(model.geom_type[g]), model.geom_size[g], d_geom, spec.count)
+        points.append(p @ R.T + model.geom_pos[g])
+        normals.append(n @ R.T)
+        bodies.append(np.full(spec.count, b))
+    if not bodies:
+        return BodyPoints(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3)))
+    return BodyPoints(np.concatenate(bodies), np.concatenate(points), np.concatenate(normals))
+
+
+def _spheres_of(gtype: int, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sphere centres (k, 3) in the geom frame and radii (k,) covering one primitive."""
+    if gtype == _SPHERE:
+        return np.zeros((1, 3)), np.array([size[0]])
+    if gtype in (_CAPSULE, _CYLINDER):
+        r, h = float(size[0]), float(size[1])
+        if gtype == _CYLINDER and h < r:
+            # A flat disc: spheres of its half height on a square grid over the disc.
+            rs = h
+            n = max(1, math.ceil(2 * (r - rs) / (SPACING_PER_RADIUS * rs)) + 1)
+            xs = np.linspace(-(r - rs), r - rs, n)
+            xx, yy = np.meshgrid(xs, xs, indexing="ij")
+            keep = np.hypot(xx, yy) <= r - rs + 1e-12
+            c = np.stack([xx[keep], yy[keep], np.zeros(keep.sum())], -1)
+            return c, np.full(len(c), rs)
+        half = h if gtype == _CAPSULE else h - r
+        n = max(1, math.ceil(2 * half / (SPACING_PER_RADIUS * r)) + 1)
+        z = np.linspace(-half, half, n)
+        return np.stack([np.zeros(n), np.zeros(n), z], -1), np.full(n, r)
+    if gtype == _BOX:
+        order = np.argsort(size)
+        rs = float(size[order[0]])
+        axes = []
+        for i in range(3):
+            span = float(size[i]) - rs
+            n = 1 if i == order[0] else max(1, math.ceil(2 * span / (BOX_SPACING_PER_RADIUS * rs)) + 1)
+            axes.append(np.linspace(-span, span, n) if n > 1 else np.zeros(1))
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        return grid, np.full(len(grid), rs)
+    raise HandSpecError(f"geom type {gtype} is not a primitive")
+
+
+def derive_spheres(
+    model: mujoco.MjModel, explicit: tuple[SphereSpec, ...], body_index: dict[str, int]
+) -> BodySpheres:
+    """Collision spheres for every collision geom, plus the metadata's explicit spheres.
+
+    Raises:
+        HandSpecError: a collision geom is not a primitive and its body has no explicit spheres.
+    """
+    explicit_bodies = set()
+    bodies, centers, radii = [], [], []
+    for s in explicit:
+        if s.body not in body_index:
+            raise HandSpecError(f"collision_spheres: unknown body {s.body!r}: expected one of {list(body_index)}")
+        explicit_bodies.add(body_index[s.body])
+        bodies.append(np.array([body_index[s.body]]))
+        centers.append(s.center[None])
+        radii.append(np.array([s.radius]))
+    for g in range(model.ngeom):
+        b = int(model.geom_bodyid[g])
+        if b == 0 or not (int(model.geom_contype[g]) or int(model.geom_conaffinity[g])):
+            continue
+        gtype = int(model.geom_type[g])
+        if gtype not in _NAMES:
+            if b in explicit_bodies:
+                continue
+            raise HandSpecError(
+                f"collision geom {model.geom(g).name or g!r} of body {model.body(b).name!r} is of "
+                f"MuJoCo type {gtype}: expected capsule, cylinder, box or sphere, or explicit "
+                "collision_spheres for that body in the metadata"
+            )
+        c, r = _spheres_of(gtype, model.geom_size[g])
+        R = quat_to_matrix_np(model.geom_quat[g])
+        centers.append(c @ R.T + model.geom_pos[g])
+        radii.append(r)
+        bodies.append(np.full(len(r), b))
+    return BodySpheres(np.concatenate(bodies), np.concatenate(centers), np.concatenate(radii))

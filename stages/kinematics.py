@@ -1,0 +1,234 @@
+"""Batched forward kinematics and point Jacobians of a kinematic tree, in torch.
+
+This is the one kinematics core that IK, manipulability and planning share. The
+tree is read from a compiled MuJoCo model (so any MJCF, or URDF through
+MuJoCo's URDF importer, works) and follows MuJoCo's semantics exactly: a body's
+frame is its parent's frame composed with the body's fixed offset
+(``body_pos``, ``body_quat``), then each of its joints in order; a hinge turns
+about ``jnt_axis`` through the anchor ``jnt_pos`` (body frame), a slide moves
+along ``jnt_axis``. Joint values are radians (hinge) or metres (slide).
+
+Every function accepts any leading batch shape ``(...)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from stages.errors import HandSpecError
+
+
+def quat_to_matrix_np(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat_wxyz, dtype=np.float64))
+    return mat.reshape(3, 3)
+
+
+def axis_angle_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rodrigues rotation about unit ``axis`` (3,) by ``angle`` (...,) -> (..., 3, 3)."""
+    x, y, z = axis.unbind(-1)
+    c, s = torch.cos(angle), torch.sin(angle)
+    v = 1.0 - c
+    rows = (
+        (c + x * x * v, x * y * v - z * s, x * z * v + y * s),
+        (y * x * v + z * s, c + y * y * v, y * z * v - x * s),
+        (z * x * v - y * s, z * y * v + x * s, c + z * z * v),
+    )
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+@dataclass(frozen=True)
+class BodyPoses:
+    """World poses of every body of a tree.
+
+    Attributes:
+        R: rotations, (..., n_bodies, 3, 3).
+        p: origins, (..., n_bodies, 3), metres.
+        joint_axes: world joint axes, (..., n_joints, 3).
+        joint_anchors: world joint anchors, (..., n_joints, 3), metres.
+    """
+
+    R: torch.Tensor
+    p: torch.Tensor
+    joint_axes: torch.Tensor
+    joint_anchors: torch.Tensor
+
+    def transform_points(self, body: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """World positions (..., k, 3) of body-frame ``points`` (k, 3) on bodies ``body`` (k,)."""
+        R = self.R[..., body, :, :]
+        return torch.einsum("...kij,kj->...ki", R, points) + self.p[..., body, :]
+
+    def rotate_vectors(self, body: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+        """World directions (..., k, 3) of body-frame ``vectors`` (k, 3) on bodies ``body`` (k,)."""
+        return torch.einsum("...kij,kj->...ki", self.R[..., body, :, :], vectors)
+
+    def homogeneous(self) -> torch.Tensor:
+        """All body poses as homogeneous matrices, (..., n_bodies, 4, 4)."""
+        T = torch.zeros(*self.R.shape[:-2], 4, 4, dtype=self.R.dtype, device=self.R.device)
+        T[..., :3, :3] = self.R
+        T[..., :3, 3] = self.p
+        T[..., 3, 3] = 1.0
+        return T
+
+
+class KinematicTree:
+    """A tree of rigid bodies with hinge and slide joints, batched in torch.
+
+    Body 0 is MuJoCo's world body; the tree's root bodies hang from it with
+    their fixed offsets, so poses are in the model's world frame unless a
+    ``T_world_root`` is given to :meth:`forward`.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.body_names: list[str] = [model.body(i).name for i in range(model.nbody)]
+        self.joint_names: list[str] = [model.joint(j).name for j in range(model.njnt)]
+        for j in range(model.njnt):
+            jtype = int(model.jnt_type[j])
+            if jtype not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+                raise HandSpecError(
+                    f"joint {self.joint_names[j]!r} is of MuJoCo type {jtype}: "
+                    "expected hinge or slide joints only (a hand's root must be fixed)"
+                )
+        self.parent: list[int] = [int(x) for x in model.body_parentid]
+        self.n_bodies = model.nbody
+        self.n_joints = model.njnt
+        self.is_hinge = [
+            int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_HINGE) for j in range(model.njnt)
+        ]
+        # Joints of each body in MuJoCo order.
+        self.body_joints: list[list[int]] = [[] for _ in range(model.nbody)]
+        for j in range(model.njnt):
+            self.body_joints[int(model.jnt_bodyid[j])].append(j)
+        self.joint_body = torch.tensor(model.jnt_bodyid, dtype=torch.long, device=self.device)
+        self.joint_qpos = [int(model.jnt_qposadr[j]) for j in range(model.njnt)]
+        # The tree's joint order is MuJoCo's joint order, with one qpos per joint.
+        assert self.joint_qpos == list(range(model.njnt)), "hinge/slide joints have one qpos"
+
+        as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=dtype, device=self.device)  # noqa: E731
+        self.R_parent_body = as_t([quat_to_matrix_np(q) for q in model.body_quat])
+        self.p_parent_body = as_t(model.body_pos)
+        self.joint_axis = as_t(model.jnt_axis)
+        self.joint_pos = as_t(model.jnt_pos)
+        self.joint_range = as_t(model.jnt_range)
+        self.joint_limited = torch.as_tensor(model.jnt_limited.astype(bool), device=self.device)
+        # MuJoCo measures joint motion from the reference configuration qpos0 (`ref`).
+        self.qpos0 = as_t(model.qpos0)
+        # Ancestor mask: joint j moves body b (b is j's body or a descendant of it).
+        moves = np.zeros((model.nbody, model.njnt), dtype=bool)
+        for b in range(model.nbody):
+            a = b
+            while a > 0:
+                for j in self.body_joints[a]:
+                    moves[b, j] = True
+                a = self.parent[a]
+        self.moves = torch.as_tensor(moves, device=self.device)
+
+    def body_index(self, name: str) -> int:
+        """Index of the body called ``name``."""
+        try:
+            return self.body_names.index(name)
+        except ValueError:
+            raise HandSpecError(
+                f"unknown body {name!r}: expected one of {self.body_names[1:]}"
+            ) from None
+
+    def joint_index(self, name: str) -> int:
+        """Index of the joint called ``name``."""
+        try:
+            return self.joint_names.index(name)
+        except ValueError:
+            raise HandSpecError(f"unknown joint {name!r}: expected one of {self.joint_names}") from None
+
+    def forward(self, q: torch.Tensor, T_world_root: torch.Tensor | None = None) -> BodyPoses:
+        """World poses of all bodies.
+
+        Args:
+            q: joint values, (..., n_joints), radians or metres.
+            T_world_root: optional pose (..., 4, 4) of the model's world frame in
+                the caller's world frame (e.g. a wrist placement).
+
+        Returns:
+            The :class:`BodyPoses` of all ``n_bodies`` bodies (body 0 is the frame itself).
+        """
+        q = q.to(dtype=self.dtype, device=self.device) - self.qpos0
+        batch = q.shape[:-1]
+        eye = torch.eye(3, dtype=self.dtype, device=self.device)
+        if T_world_root is None:
+            R0 = eye.expand(*batch, 3, 3)
+            p0 = torch.zeros(*batch, 3, dtype=self.dtype, device=self.device)
+        else:
+            T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
+            R0 = T_world_root[..., :3, :3].expand(*batch, 3, 3)
+            p0 = T_world_root[..., :3, 3].expand(*batch, 3)
+        Rs: list[torch.Tensor] = [R0]
+        ps: list[torch.Tensor] = [p0]
+        axes: list[torch.Tensor | None] = [None] * self.n_joints
+        anchors: list[torch.Tensor | None] = [None] * self.n_joints
+        for b in range(1, self.n_bodies):
+            Rp, pp = Rs[self.parent[b]], ps[self.parent[b]]
+            R = Rp @ self.R_parent_body[b]
+            p = pp + (Rp @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
+            for j in self.body_joints[b]:
+                axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
+                anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+                axes[j], anchors[j] = axis_w, anchor_w
+                if self.is_hinge[j]:
+                    # Rotation about a world axis through the anchor.
+                    Rj = axis_angle_matrix(self.joint_axis[j], q[..., j])
+                    R_new = R @ Rj
+                    p = anchor_w - (R_new @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+                    R = R_new
+                else:
+                    p = p + axis_w * q[..., j : j + 1]
+            Rs.append(R)
+            ps.append(p)
+        if self.n_joints:
+            joint_axes = torch.stack(axes, dim=-2)  # type: ignore[arg-type]
+            joint_anchors = torch.stack(anchors, dim=-2)  # type: ignore[arg-type]
+        else:
+            joint_axes = torch.zeros(*batch, 0, 3, dtype=self.dtype, device=self.device)
+            joint_anchors = joint_axes
+        return BodyPoses(torch.stack(Rs, dim=-3), torch.stack(ps, dim=-2), joint_axes, joint_anchors)
+
+    def point_jacobian(
+        self,
+        poses: BodyPoses,
+        body: int,
+        point_world: torch.Tensor,
+        joints: list[int] | None = None,
+    ) -> torch.Tensor:
+        """Linear Jacobian of a point fixed on ``body``.
+
+        Args:
+            poses: result of :meth:`forward`.
+            body: index of the body carrying the point.
+            point_world: the point's world position, (..., 3), metres.
+            joints: columns to return (default: all joints, MuJoCo order).
+
+        Returns:
+            d point / d q, (..., 3, len(joints)); zero columns for joints that do not move the body.
+        """
+        cols = list(range(self.n_joints)) if joints is None else joints
+        idx = torch.as_tensor(cols, dtype=torch.long, device=self.device)
+        axes = poses.joint_axes[..., idx, :]
+        anchors = poses.joint_anchors[..., idx, :]
+        hinge = torch.as_tensor([self.is_hinge[j] for j in cols], device=self.device)
+        lin = torch.where(
+            hinge.unsqueeze(-1),
+            torch.linalg.cross(axes, point_world.unsqueeze(-2) - anchors, dim=-1),
+            axes,
+        )
+        lin = lin * self.moves[body, idx].unsqueeze(-1).to(lin.dtype)
+        return lin.transpose(-1, -2)
