@@ -1,0 +1,12 @@
+# Slim TV remote (family `remote`, design slim); the thumb presses the main button.
+name: remote_slim
+mesh:
+  source: generated
+  family: remote
+  params: {design: slim}
+functional_part: null
+function_direction: null
+functional_point: null
+functional_finger: null
+mass: 0.12                    # kg
+friction: 0.7

@@ -1,0 +1,1 @@
+"""Orchestration of the functional grasping pipeline: config, stage graph, cache, store."""

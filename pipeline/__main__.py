@@ -1,0 +1,61 @@
+"""``python -m pipeline +object=<name> +hand=<name> [stages=[...]] [key=value ...]``.
+
+Composes the Hydra config, runs the requested stages through the cache and
+prints a summary. User errors print one line and exit with status 2, before
+anything is written to the store.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from pipeline.config import available_options, to_plain
+from stages.errors import UserInputError
+
+EXIT_USER_ERROR = 2
+_GROUP_ARG = re.compile(r"^\+{0,2}(object|hand)=(.*)$")
+
+
+def check_group_choices(argv: list[str]) -> None:
+    """Reject unknown object/hand names (also in sweeps) with one line, before Hydra does at length."""
+    for arg in argv:
+        m = _GROUP_ARG.match(arg)
+        if not m or "(" in m.group(2):  # leave Hydra's sweep functions (choice(...), ...) to Hydra
+            continue
+        group, values = m.group(1), m.group(2)
+        options = available_options(group)
+        for value in values.split(","):
+            if value not in options:
+                raise UserInputError(f"unknown {group} {value!r}: expected one of {options}")
+        if not arg.startswith("+"):
+            raise UserInputError(f"{arg!r}: {group} is not in the defaults list: write +{arg}")
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+def hydra_main(cfg: DictConfig) -> None:
+    from pipeline.runner import run_pipeline
+
+    try:
+        run_pipeline(to_plain(cfg), run_dir=Path(HydraConfig.get().runtime.output_dir))
+    except UserInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(EXIT_USER_ERROR)
+
+
+def main() -> None:
+    try:
+        check_group_choices(sys.argv[1:])
+    except UserInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(EXIT_USER_ERROR)
+    hydra_main()
+
+
+if __name__ == "__main__":
+    main()

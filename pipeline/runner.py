@@ -1,0 +1,258 @@
+"""Run the requested stages for one object and hand through the cache.
+
+:func:`run_pipeline` takes a plain config mapping (Hydra-free, so tests and
+notebooks call it directly): it validates every stage's config first, loads the
+object and hand, then for each stage in order computes its cache key, reads the
+result from the store on a hit or computes and commits it on a miss, and
+finally prints a summary of what ran, what came from the cache and where the
+results are.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from pipeline.cache_keys import cache_key
+from pipeline.config import PROJECT_ROOT, available_options
+from pipeline.stage_graph import ORDER, STAGES, StageContext
+from pipeline.store import ArtifactStore
+from stages.errors import ConfigError
+from stages.hand_model import HandModel
+from stages.object_model import ObjectModel, load_object
+
+PACKAGES = ("torch", "numpy", "mujoco", "trimesh", "zarr", "icechunk", "libigl", "pin", "hydra-core")
+
+
+@dataclass
+class StageOutcome:
+    """What happened to one stage in a run."""
+
+    name: str
+    key: str
+    status: str  # "computed" or "cached"
+    seconds: float
+    summary: str
+
+
+@dataclass
+class RunResult:
+    """Outcome of :func:`run_pipeline`."""
+
+    outcomes: list[StageOutcome]
+    store_path: Path
+    snapshot: str
+    artifacts: dict[str, Any] = field(default_factory=dict)
+    run_dir: Path | None = None
+
+    def status(self) -> dict[str, str]:
+        """Stage name -> "computed" / "cached"."""
+        return {o.name: o.status for o in self.outcomes}
+
+
+def requested_stages(cfg: Mapping[str, Any]) -> list[str]:
+    """The stages to run, in graph order, with their upstream stages added."""
+    wanted = cfg.get("stages")
+    if wanted is None:
+        wanted = list(STAGES)
+    if isinstance(wanted, str) or not isinstance(wanted, list | tuple):
+        raise ConfigError(f"stages = {wanted!r}: expected a list such as stages=[sample]")
+    for name in wanted:
+        if name not in STAGES:
+            if name in ORDER:
+                raise ConfigError(
+                    f"stages: {name!r} is not implemented yet: expected some of {list(STAGES)}"
+                )
+            raise ConfigError(f"stages: unknown stage {name!r}: expected some of {list(STAGES)}")
+    needed: set[str] = set()
+    todo = list(wanted)
+    while todo:
+        name = todo.pop()
+        if name not in needed:
+            needed.add(name)
+            todo.extend(STAGES[name].inputs)
+    return [s for s in ORDER if s in needed]
+
+
+def object_facets(obj: ObjectModel) -> dict[str, str]:
+    """Fingerprints of the object's facets that stages may read (see StageSpec)."""
+    return {
+        "geometry": obj.content_hash(),
+        "finger": obj.functional_finger,
+        "physics": f"mass={obj.mass!r},friction={obj.friction!r}",
+    }
+
+
+def code_version() -> str:
+    """The project's git commit (with ``+dirty`` for uncommitted changes), or its package version."""
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(PROJECT_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
+        if rev.returncode == 0:
+            dirty = subprocess.run(
+                ["git", "-C", str(PROJECT_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True, text=True, timeout=5,
+            )
+            return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return importlib.metadata.version("funcgrasp")
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def _load_hand(cfg: Mapping[str, Any]) -> HandModel | None:
+    hand_cfg = cfg.get("hand")
+    if hand_cfg is None:
+        return None
+    return HandModel.load(hand_cfg["metadata"], device=cfg.get("device", "cpu"))
+
+
+def run_pipeline(
+    cfg: Mapping[str, Any],
+    run_dir: Path | None = None,
+    show_progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> RunResult:
+    """Run the configured stages through the cache.
+
+    Args:
+        cfg: the composed config as plain containers (see :func:`pipeline.config.to_plain`).
+        run_dir: the run folder for summaries (and later recordings and figures).
+        show_progress: draw progress bars on stderr.
+        log: where summary lines go.
+
+    Raises:
+        UserInputError: for any bad input, before anything is written to the store.
+    """
+    stages = requested_stages(cfg)
+    if cfg.get("object") is None:
+        raise ConfigError(f"no object given: add +object=<name>, one of {available_options('object')}")
+    for name in stages:
+        STAGES[name].validate(cfg)
+    obj = load_object(cfg["object"])
+    hand = _load_hand(cfg)
+    if hand is None and any(STAGES[s].reads_hand for s in stages):
+        raise ConfigError(f"no hand given: add +hand=<name>, one of {available_options('hand')}")
+
+    def hand_loader() -> HandModel:
+        assert hand is not None
+        return hand
+
+    store_cfg = cfg.get("store") or {}
+    store = ArtifactStore(store_cfg.get("path", "outputs/store"), branch=store_cfg.get("branch", "main"))
+    facets = object_facets(obj)
+    keys: dict[str, str] = {}
+    artifacts: dict[str, Any] = {}
+    outcomes: list[StageOutcome] = []
+    for name in stages:
+        spec = STAGES[name]
+        key_cfg = {k: cfg.get(k) for k in spec.reads}
+        assets = {f"object:{f}": facets[f] for f in spec.object_facets}
+        if spec.reads_hand:
+            assert hand is not None
+            assets.update({f"hand:{n}": h for n, h in hand.asset_hashes().items()})
+        inputs = {i: keys[i] for i in spec.inputs}
+        key = cache_key(name, spec.artifact.SCHEMA_VERSION, key_cfg, inputs, assets)
+        keys[name] = key
+        t0 = time.perf_counter()
+        if store.has(name, key):
+            artifact = store.read(spec.artifact, key)
+            status = "cached"
+        else:
+            bar = tqdm(total=100, desc=f"{name}", unit="%", disable=not show_progress,
+                       file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}| {elapsed}")
+
+            def progress(fraction: float, what: str, bar: tqdm = bar, name: str = name) -> None:
+                bar.set_description(f"{name}: {what}")
+                bar.update(max(0, round(100 * fraction) - bar.n))
+
+            ctx = StageContext(cfg=cfg, obj=obj, hand_loader=hand_loader, progress=progress)
+            try:
+                artifact = spec.compute(ctx, {i: artifacts[i] for i in spec.inputs})
+            finally:
+                bar.close()
+            seconds = time.perf_counter() - t0
+            store.write(
+                artifact,
+                key,
+                {
+                    "stage": name,
+                    "config": key_cfg,
+                    "inputs": inputs,
+                    "assets": assets,
+                    "object": obj.name,
+                    "hand": None if hand is None else hand.name,
+                    "code_version": code_version(),
+                    "packages": package_versions(),
+                    "wall_time_s": seconds,
+                    "created": datetime.now(UTC).isoformat(),
+                    "host": socket.gethostname(),
+                },
+            )
+            status = "computed"
+        seconds = time.perf_counter() - t0
+        artifacts[name] = artifact
+        outcomes.append(StageOutcome(name, key, status, seconds, artifact.summary()))
+
+    tag = store_cfg.get("tag")
+    if tag:
+        store.tag(str(tag))
+    result = RunResult(outcomes, store.path, store.tip(), artifacts, run_dir)
+    for line in summary_lines(result, obj, hand):
+        log(line)
+    if run_dir is not None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "summary.md").write_text("\n".join(summary_markdown(result, obj, hand)) + "\n")
+    return result
+
+
+def summary_lines(result: RunResult, obj: ObjectModel, hand: HandModel | None) -> list[str]:
+    """The short console summary of a run."""
+    lines = [f"object {obj.name} ({obj.source}), hand {hand.name if hand else '-'}"]
+    for o in result.outcomes:
+        lines.append(f"  {o.name:<9} {o.status:<8} {o.seconds:6.2f} s  key {o.key}  {o.summary}")
+    computed = sum(o.status == "computed" for o in result.outcomes)
+    lines.append(
+        f"{computed} computed, {len(result.outcomes) - computed} from cache; "
+        f"store {result.store_path} at snapshot {result.snapshot}"
+    )
+    if result.run_dir is not None:
+        lines.append(f"run folder {result.run_dir}")
+    return lines
+
+
+def summary_markdown(result: RunResult, obj: ObjectModel, hand: HandModel | None) -> list[str]:
+    """The run's Markdown summary (written to ``summary.md`` in the run folder)."""
+    lines = [
+        f"# Run: {obj.name} x {hand.name if hand else '-'}",
+        "",
+        f"- object source: `{obj.source}`",
+        f"- store: `{result.store_path}`, snapshot `{result.snapshot}`",
+        "",
+        "| stage | status | time (s) | cache key | result |",
+        "|---|---|---|---|---|",
+    ]
+    for o in result.outcomes:
+        lines.append(f"| {o.name} | {o.status} | {o.seconds:.2f} | `{o.key}` | {o.summary} |")
+    return lines

@@ -1,0 +1,82 @@
+"""The stage graph: which stages exist, what each reads, and how to run it.
+
+Stage order follows the paper: sample -> reach -> cluster -> plan -> simulate ->
+execute. Each entry names the config subtrees and assets the stage reads (they
+enter its cache key), its upstream stages, and an adapter that calls the pure
+stage function. Stages not yet implemented are listed in ``PLANNED`` so the
+error for them says so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from stages import sample
+from stages.artifacts import ApproachSamples
+from stages.hand_model import HandModel
+from stages.object_model import ObjectModel
+
+#: The paper's stage order (DESIGN.md); the implemented ones are in STAGES.
+ORDER = ("sample", "reach", "cluster", "plan", "simulate", "execute")
+
+
+@dataclass
+class StageContext:
+    """What a stage adapter may use: the plain config, the object and (lazily) the hand."""
+
+    cfg: Mapping[str, Any]
+    obj: ObjectModel
+    hand_loader: Callable[[], HandModel]
+    progress: Callable[[float, str], None]
+
+    @property
+    def hand(self) -> HandModel:
+        return self.hand_loader()
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of the graph.
+
+    Attributes:
+        name: stage name (also the artifact's ``STAGE``).
+        artifact: the artifact dataclass it produces.
+        reads: top-level config keys whose subtrees enter the cache key.
+        object_facets: facets of the object that enter the key: ``geometry``
+            (mesh and functional part), ``finger`` (functional finger), ``physics``
+            (mass, friction).
+        reads_hand: whether the hand's assets enter the key.
+        inputs: upstream stages whose artifacts the stage consumes.
+        compute: adapter ``(ctx, inputs) -> artifact``.
+        validate: checks the stage's config before anything runs (raises ConfigError).
+    """
+
+    name: str
+    artifact: type
+    reads: tuple[str, ...]
+    object_facets: tuple[str, ...]
+    reads_hand: bool
+    inputs: tuple[str, ...]
+    compute: Callable[[StageContext, Mapping[str, Any]], Any]
+    validate: Callable[[Mapping[str, Any]], None]
+
+
+def _sample(ctx: StageContext, inputs: Mapping[str, Any]) -> ApproachSamples:
+    params = sample.SampleParams.from_config(ctx.cfg["sample"])
+    return sample.run(params, ctx.obj, int(ctx.cfg["seed"]), progress=ctx.progress)
+
+
+STAGES: dict[str, StageSpec] = {
+    "sample": StageSpec(
+        name="sample",
+        artifact=ApproachSamples,
+        reads=("sample", "seed"),
+        object_facets=("geometry",),
+        reads_hand=False,
+        inputs=(),
+        compute=_sample,
+        validate=lambda cfg: sample.SampleParams.from_config(cfg["sample"]) and None,
+    ),
+}

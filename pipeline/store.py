@@ -1,0 +1,168 @@
+"""The versioned artifact store: zarr v3 under Icechunk.
+
+Layout: every stage result is a zarr group ``artifacts/<stage>/<cache key>``
+holding the artifact's arrays, its other fields as JSON attributes, and a
+``provenance`` attribute (config, input keys, code and package versions, wall
+time). Each write is one Icechunk commit, so a result is visible only once
+committed: a process that dies mid-write leaves the branch at its previous
+snapshot, and the next run recomputes.
+
+Icechunk on a local filesystem has no atomic conditional writes, so concurrent
+commits from several processes silently drop each other's work (REFERENCE.md
+section 6). Every open-write-commit therefore runs under a file lock beside the
+repository; computation happens outside the lock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+os.environ.setdefault("ICECHUNK_LOG", "error")  # each open prints a warning to stdout otherwise
+
+import icechunk  # noqa: E402
+import zarr  # noqa: E402
+import zarr.errors  # noqa: E402
+from filelock import FileLock  # noqa: E402
+
+from stages.errors import UserInputError  # noqa: E402
+
+A = TypeVar("A")
+ROOT = "artifacts"
+
+
+class StoreError(UserInputError):
+    """The store, a snapshot or a tag asked for does not exist or cannot be opened."""
+
+
+def _group_path(stage: str, key: str) -> str:
+    return f"{ROOT}/{stage}/{key}"
+
+
+def save_artifact(group: zarr.Group, artifact: Any) -> None:
+    """Write a dataclass artifact into ``group``: arrays as zarr arrays, the rest as attributes."""
+    attrs: dict[str, Any] = {}
+    for field in dataclasses.fields(artifact):
+        value = getattr(artifact, field.name)
+        if isinstance(value, np.ndarray):
+            group.create_array(field.name, data=np.ascontiguousarray(value), overwrite=True)
+        else:
+            attrs[field.name] = value
+    group.attrs.update({"fields": attrs, "artifact": type(artifact).__name__})
+
+
+def load_artifact(group: zarr.Group, cls: type[A]) -> A:
+    """Read an artifact of dataclass type ``cls`` from ``group`` (inverse of :func:`save_artifact`)."""
+    stored = group.attrs.get("artifact")
+    if stored != cls.__name__:
+        raise StoreError(f"group {group.path!r} holds a {stored!r}: expected a {cls.__name__!r}")
+    attrs = dict(group.attrs["fields"])
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for field in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if hints[field.name] is np.ndarray:
+            values[field.name] = np.asarray(group[field.name][...])
+        else:
+            values[field.name] = attrs[field.name]
+    return cls(**values)
+
+
+class ArtifactStore:
+    """A local (or object-storage) Icechunk repository of stage artifacts.
+
+    Args:
+        path: repository folder; created on first use.
+        branch: the branch results are committed to.
+    """
+
+    def __init__(self, path: str | Path, branch: str = "main") -> None:
+        self.path = Path(path).expanduser().resolve()
+        self.branch = branch
+        self.lock = FileLock(str(self.path) + ".lock")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.lock:
+            storage = icechunk.local_filesystem_storage(str(self.path))
+            self.repo = icechunk.Repository.open_or_create(storage)
+            # Create the root group in a setup commit: two first writers would conflict on "/".
+            try:
+                has_root = ROOT in zarr.open_group(self.repo.readonly_session(branch=branch).store, mode="r")
+            except zarr.errors.GroupNotFoundError:
+                has_root = False
+            if not has_root:
+                session = self.repo.writable_session(branch)
+                zarr.open_group(session.store, mode="a").require_group(ROOT)
+                session.commit("create artifact root")
+
+    def _root(self, snapshot: str | None = None, tag: str | None = None) -> zarr.Group:
+        try:
+            if tag is not None:
+                session = self.repo.readonly_session(tag=tag)
+            elif snapshot is not None:
+                session = self.repo.readonly_session(snapshot_id=snapshot)
+            else:
+                session = self.repo.readonly_session(branch=self.branch)
+        except icechunk.IcechunkError as exc:
+            what = f"tag {tag!r}" if tag is not None else f"snapshot {snapshot!r}"
+            raise StoreError(f"store {str(self.path)!r} has no {what} ({str(exc).splitlines()[0]})") from None
+        return zarr.open_group(session.store, mode="r")
+
+    def has(self, stage: str, key: str) -> bool:
+        """Whether the branch tip holds the result of ``stage`` with cache ``key``."""
+        return _group_path(stage, key) in self._root()
+
+    def keys(self, stage: str, snapshot: str | None = None, tag: str | None = None) -> list[str]:
+        """Cache keys of every stored result of ``stage``."""
+        root = self._root(snapshot, tag)
+        if f"{ROOT}/{stage}" not in root:
+            return []
+        return sorted(root[f"{ROOT}/{stage}"].group_keys())
+
+    def read(self, cls: type[A], key: str, snapshot: str | None = None, tag: str | None = None) -> A:
+        """Load the artifact of type ``cls`` stored under ``key``."""
+        root = self._root(snapshot, tag)
+        path = _group_path(cls.STAGE, key)  # type: ignore[attr-defined]
+        if path not in root:
+            raise StoreError(f"store {str(self.path)!r} has no {cls.STAGE} result {key!r}")  # type: ignore[attr-defined]
+        return load_artifact(root[path], cls)
+
+    def provenance(self, stage: str, key: str) -> dict[str, Any]:
+        """The provenance attributes of a stored result."""
+        return dict(self._root()[_group_path(stage, key)].attrs["provenance"])
+
+    def write(self, artifact: Any, key: str, provenance: Mapping[str, Any]) -> str | None:
+        """Commit ``artifact`` under its stage and ``key``.
+
+        Returns:
+            The new snapshot id, or None when another process committed the same key first.
+        """
+        stage = type(artifact).STAGE
+        path = _group_path(stage, key)
+        with self.lock:
+            session = self.repo.writable_session(self.branch)
+            root = zarr.open_group(session.store, mode="a")
+            if path in root:
+                return None
+            group = root.require_group(path)
+            save_artifact(group, artifact)
+            group.attrs["provenance"] = json.loads(json.dumps(dict(provenance), default=str))
+            return session.commit(f"{stage} {key}")
+
+    def tip(self) -> str:
+        """Snapshot id at the branch tip."""
+        return self.repo.lookup_branch(self.branch)
+
+    def tag(self, name: str, snapshot: str | None = None) -> None:
+        """Tag ``snapshot`` (default: the branch tip)."""
+        with self.lock:
+            self.repo.create_tag(name, snapshot or self.tip())
+
+    def history(self) -> list[tuple[str, str]]:
+        """(snapshot id, message) from the branch tip back to the repository's creation."""
+        return [(s.id, s.message) for s in self.repo.ancestry(branch=self.branch)]
