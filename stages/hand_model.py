@@ -151,9 +151,13 @@ class HandModel:
         # Palm and fingers.
         self.palm_body = body_index.get(meta.palm.body, -1)
         if self.palm_body < 0:
-            raise HandSpecError(f"{meta.path.name}: palm.body {meta.palm.body!r} is not a body: expected one of {list(body_index)}")
+            raise HandSpecError(
+                f"{meta.path.name}: palm.body {meta.palm.body!r} is not a body: expected one of {list(body_index)}"
+            )
         if bool(tree.moves[self.palm_body].any()):
-            raise HandSpecError(f"{meta.path.name}: palm.body {meta.palm.body!r} moves with joints: expected it fixed to the root")
+            raise HandSpecError(
+                f"{meta.path.name}: palm.body {meta.palm.body!r} moves with joints: expected it fixed to the root"
+            )
         poses0 = tree.forward(torch.zeros(tree.n_joints, dtype=dtype, device=self.device))
         T_model_palm = poses0.homogeneous()[self.palm_body]
         self._T_palm_model = torch.linalg.inv(T_model_palm)
@@ -169,7 +173,10 @@ class HandModel:
             b = body_index[spec.pad.body]
             moving = set(torch.nonzero(tree.moves[b]).flatten().tolist())
             if not set(joints) <= moving:
-                raise HandSpecError(f"{meta.path.name}: fingers.{name}: joints {spec.joints} do not all move the pad body {spec.pad.body!r}")
+                raise HandSpecError(
+                    f"{meta.path.name}: fingers.{name}: joints {spec.joints} do not all move "
+                    f"the pad body {spec.pad.body!r}"
+                )
             self.finger_joints[name] = joints
             pad_body.append(b)
             pad_point.append(spec.pad.point)

@@ -108,7 +108,8 @@ def _load_mesh(name: str, mesh_spec: Mapping[str, Any]) -> tuple[trimesh.Trimesh
             raise ObjectSpecError(f"object {name!r}: mesh.path = {raw!r} is not an existing mesh file")
         if path.suffix.lower() not in MESH_SUFFIXES:
             raise ObjectSpecError(
-                f"object {name!r}: mesh.path = {str(path)!r} has suffix {path.suffix!r}: expected one of {list(MESH_SUFFIXES)}"
+                f"object {name!r}: mesh.path = {str(path)!r} has suffix {path.suffix!r}: "
+                f"expected one of {list(MESH_SUFFIXES)}"
             )
         try:
             mesh = trimesh.load(path, force="mesh", process=True)
