@@ -5,12 +5,15 @@ metadata only says, per body, which side is palmar (a normal in the body frame)
 and how many contacts to put there; the points themselves come from the body's
 collision geoms (capsule, cylinder, box, sphere) as compiled by MuJoCo.
 
-Collision spheres cover every collision geom: capsules and cylinders by spheres
-of their radius along the axis, boxes by spheres of their smallest half-size on
-a grid over the other two axes, spheres as themselves. Spacing is at most half a
-radius along capsules and cylinders (the union's surface lies within 3.2 % of a
-radius, 1 - cos(asin(1/4)), inside the primitive's surface) and one radius on
-boxes (within 13.4 %); spheres never reach outside their primitive.
+Collision spheres cover every collision geom: capsules (and slender cylinders)
+by spheres of their radius r along the axis, boxes and other cylinders by a
+shell of spheres of radius r = min(thinnest half-size, max(largest half-size / 4,
+1 cm)) on a grid over the primitive inset by r, spheres as themselves. Spheres
+never reach outside their primitive. Centre spacing s is at most r/2 along capsules, so
+every surface point is within sqrt(1 + (s/2r)^2) - 1 = 3.1 % of r of the
+spheres' union, and at most 3r/4 on box and cylinder grids, where the worst point sits over
+a cell's diagonal: within sqrt(1 + (s/r)^2 / 2) - 1 = 13.2 % of r, away from
+the edges (which the spheres round off with radius r, as on a real palm).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ _SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
 _NAMES = {_CAPSULE: "capsule", _CYLINDER: "cylinder", _BOX: "box", _SPHERE: "sphere"}
 
 SPACING_PER_RADIUS = 0.5  # sphere centre spacing / radius along capsules and cylinders
-BOX_SPACING_PER_RADIUS = 1.0  # coarser on boxes (palms): their spheres are many
+BOX_SPACING_PER_RADIUS = 0.75  # coarser on boxes (palms), whose 2-D grids hold many spheres
 
 
 @dataclass(frozen=True)
@@ -145,35 +148,72 @@ def derive_contacts(
     return BodyPoints(np.concatenate(bodies), np.concatenate(points), np.concatenate(normals))
 
 
+def _levels(span: float, step: float) -> np.ndarray:
+    """Evenly spaced values from -span to span, at most ``step`` apart (both ends included)."""
+    n = max(1, math.ceil(2 * span / step - 1e-9) + 1) if span > 0 else 1
+    return np.linspace(-span, span, n) if n > 1 else np.zeros(1)
+
+
+#: Spheres on boxes and cylinders are at most this large unless the solid is that thin, metres.
+MAX_SOLID_SPHERE = 0.01
+
+
+def _solid_radius(size: np.ndarray) -> float:
+    """Sphere radius for a box or cylinder: its thinnest half-size, capped for fat solids.
+
+    The cap (a quarter of the largest half-size, but not under MAX_SOLID_SPHERE)
+    keeps fat solids like the Barrett palm from being rounded off by a few huge spheres.
+    """
+    return float(min(np.min(size), max(np.max(size) / 4, MAX_SOLID_SPHERE)))
+
+
 def _spheres_of(gtype: int, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sphere centres (k, 3) in the geom frame and radii (k,) covering one primitive."""
+    """Sphere centres (k, 3) in the geom frame and radii (k,) covering one primitive.
+
+    Boxes and cylinders get a shell of equal spheres whose centres lie on the
+    primitive inset by the sphere radius; interior centres add nothing to
+    penetration tests and are dropped.
+    """
     if gtype == _SPHERE:
         return np.zeros((1, 3)), np.array([size[0]])
-    if gtype in (_CAPSULE, _CYLINDER):
+    if gtype == _CAPSULE:
         r, h = float(size[0]), float(size[1])
-        if gtype == _CYLINDER and h < r:
-            # A flat disc: spheres of its half height on a square grid over the disc.
-            rs = h
-            n = max(1, math.ceil(2 * (r - rs) / (SPACING_PER_RADIUS * rs)) + 1)
-            xs = np.linspace(-(r - rs), r - rs, n)
-            xx, yy = np.meshgrid(xs, xs, indexing="ij")
-            keep = np.hypot(xx, yy) <= r - rs + 1e-12
-            c = np.stack([xx[keep], yy[keep], np.zeros(keep.sum())], -1)
-            return c, np.full(len(c), rs)
-        half = h if gtype == _CAPSULE else h - r
-        n = max(1, math.ceil(2 * half / (SPACING_PER_RADIUS * r)) + 1)
-        z = np.linspace(-half, half, n)
-        return np.stack([np.zeros(n), np.zeros(n), z], -1), np.full(n, r)
+        z = _levels(h, SPACING_PER_RADIUS * r)
+        return np.stack([np.zeros_like(z), np.zeros_like(z), z], -1), np.full(len(z), r)
+    if gtype == _CYLINDER:
+        r, h = float(size[0]), float(size[1])
+        if h >= 2 * r:  # slender: one row of spheres along the axis, like a capsule
+            z = _levels(h - r, SPACING_PER_RADIUS * r)
+            return np.stack([np.zeros_like(z), np.zeros_like(z), z], -1), np.full(len(z), r)
+        rs = _solid_radius(np.array([r, h]))
+        step = BOX_SPACING_PER_RADIUS * rs
+        ri, hi = r - rs, h - rs
+        zs = _levels(hi, step)
+        rings = np.linspace(0.0, ri, max(1, math.ceil(ri / step - 1e-9)) + 1) if ri > 0 else np.zeros(1)
+        pts = []
+        for k, z in enumerate(zs):
+            cap = k in (0, len(zs) - 1)
+            for rho in rings if cap else rings[-1:]:
+                # Arc spacing measured on the surface (radius rho + rs), not on the inset ring.
+                n = max(1, math.ceil(2 * math.pi * (rho + rs) / step - 1e-9)) if rho > 0 else 1
+                ang = 2 * math.pi * np.arange(n) / n
+                pts.append(np.stack([rho * np.cos(ang), rho * np.sin(ang), np.full(n, z)], -1))
+        c = np.concatenate(pts)
+        return c, np.full(len(c), rs)
     if gtype == _BOX:
-        order = np.argsort(size)
-        rs = float(size[order[0]])
-        axes = []
-        for i in range(3):
-            span = float(size[i]) - rs
-            n = 1 if i == order[0] else max(1, math.ceil(2 * span / (BOX_SPACING_PER_RADIUS * rs)) + 1)
-            axes.append(np.linspace(-span, span, n) if n > 1 else np.zeros(1))
+        size = np.asarray(size[:3], dtype=np.float64)
+        rs = _solid_radius(size)
+        span = size - rs
+        axes = [_levels(float(span[i]), BOX_SPACING_PER_RADIUS * rs) for i in range(3)]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        return grid, np.full(len(grid), rs)
+        # Shell: a centre on the inset box's boundary along some axis that has extent.
+        on_face = np.zeros(len(grid), dtype=bool)
+        for i in range(3):
+            if len(axes[i]) > 1:
+                on_face |= np.isclose(np.abs(grid[:, i]), span[i])
+            else:
+                on_face[:] = True  # a single layer is all shell
+        return grid[on_face], np.full(int(on_face.sum()), rs)
     raise HandSpecError(f"geom type {gtype} is not a primitive")
 
 

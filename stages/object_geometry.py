@@ -2,8 +2,9 @@
 
 Built once per object by the sample stage and cached with its artifact. The
 signed distance (negative inside, metres) is evaluated on a regular grid with
-libigl's fast winding number sign, which stays right on scans that are not
-watertight (several YCB meshes). :class:`SDFGrid` answers distance and gradient
+libigl: with the angle-weighted pseudonormal sign on watertight meshes (fast),
+and with the fast winding number sign otherwise, which stays right on scans that
+are not watertight (several YCB meshes). :class:`SDFGrid` answers distance and gradient
 for any batch of points in torch by trilinear interpolation; its gradient is
 the exact gradient of that interpolant.
 """
@@ -37,9 +38,9 @@ def _igl_arrays(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
 def signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Exact signed distance (N,) of ``points`` (N, 3) to ``mesh``, metres, negative inside."""
     V, F = _igl_arrays(mesh)
-    s, _, _, _ = igl.signed_distance(
-        np.array(points, dtype=np.float64), V, F, igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
-    )
+    closed = mesh.is_watertight and mesh.is_winding_consistent
+    sign = igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if closed else igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
+    s, _, _, _ = igl.signed_distance(np.array(points, dtype=np.float64), V, F, sign)
     return s
 
 
