@@ -123,9 +123,9 @@ def compute_sdf_grid(
 class SDFGrid:
     """Batched signed distance and gradient by trilinear interpolation of a grid, in torch.
 
-    Outside the grid the distance grows with the distance to the grid's box (a
-    lower bound of the true distance for points far away) and the gradient
-    points away from the box.
+    Outside the grid the distance is the value at the nearest grid point plus
+    the distance to it (an upper bound of the true distance, by the triangle
+    inequality) and the gradient points away from the grid's box.
     """
 
     def __init__(

@@ -3,7 +3,13 @@ name: remote
 mesh:
   source: generated
   family: remote
-  params: {design: flat}
+  params:                     # null = the family's default (stages/object_families.py), metres
+    design: flat
+    length: null
+    width: null
+    thickness: null
+    button_radius: null
+    button_height: null
 functional_part: null
 function_direction: null
 functional_point: null

@@ -3,7 +3,13 @@ name: remote_slim
 mesh:
   source: generated
   family: remote
-  params: {design: slim}
+  params:                     # null = the family's default (stages/object_families.py), metres
+    design: slim
+    length: null
+    width: null
+    thickness: null
+    button_radius: null
+    button_height: null
 functional_part: null
 function_direction: null
 functional_point: null

@@ -3,7 +3,20 @@ name: spray
 mesh:
   source: generated
   family: trigger_spray
-  params: {design: tall}
+  params:                     # null = the family's default (stages/object_families.py), metres
+    design: tall
+    body_height: null
+    body_depth: null
+    body_width: null
+    neck_radius: null
+    neck_height: null
+    head_length: null
+    head_height: null
+    head_width: null
+    nozzle_length: null
+    trigger_width: null
+    trigger_height: null
+    trigger_depth: null
 functional_part: null
 function_direction: null
 functional_point: null
