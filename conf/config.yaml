@@ -34,6 +34,20 @@ hydra:
       Functional grasping pipeline: approach heatmaps and functional eigengrasp planning.
 
       Usage: python -m pipeline +object=<name> +hand=<name> [stages=[sample,...]] [key=value ...]
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups ==
+      Pick one of each with +group=option (they are not in the defaults list):
+
+      $APP_CONFIG_GROUPS
+
+      == Config ==
+      Override anything in the config (foo.bar=value):
+
+      $CONFIG
+
+      ${hydra.help.footer}
     footer: |-
       Results are cached in the versioned store (store.path); each run prints what ran,
       what came from the cache, and where the results are. See README.md.

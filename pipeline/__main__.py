@@ -37,6 +37,28 @@ def check_group_choices(argv: list[str]) -> None:
             raise UserInputError(f"{arg!r}: {group} is not in the defaults list: write +{arg}")
 
 
+def check_overrides(argv: list[str]) -> None:
+    """Compose once with plain overrides so that a bad one gives a single line, not Hydra's report.
+
+    Runs only when every argument is an override (no Hydra flags such as
+    ``-m``, ``--cfg`` or ``--help``, which Hydra handles itself).
+    """
+    if any(arg.startswith("-") for arg in argv):
+        return
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pipeline.config import CONF_DIR
+
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            compose(config_name="config", overrides=argv, return_hydra_config=True)
+    except (HydraException, OmegaConfBaseException) as exc:
+        lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+        raise UserInputError("; ".join(lines[:2]) or type(exc).__name__) from None
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def hydra_main(cfg: DictConfig) -> None:
     from pipeline.runner import run_pipeline
@@ -51,6 +73,7 @@ def hydra_main(cfg: DictConfig) -> None:
 def main() -> None:
     try:
         check_group_choices(sys.argv[1:])
+        check_overrides(sys.argv[1:])
     except UserInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(EXIT_USER_ERROR)

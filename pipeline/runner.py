@@ -160,7 +160,9 @@ def run_pipeline(
         return hand
 
     store_cfg = cfg.get("store") or {}
-    store = ArtifactStore(store_cfg.get("path", "outputs/store"), branch=store_cfg.get("branch", "main"))
+    store = ArtifactStore(
+        store_cfg.get("path", "outputs/store"), branch=store_cfg.get("branch", "main"), create=False
+    )
     facets = object_facets(obj)
     keys: dict[str, str] = {}
     artifacts: dict[str, Any] = {}

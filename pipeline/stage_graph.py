@@ -15,6 +15,7 @@ from typing import Any
 
 from stages import sample
 from stages.artifacts import ApproachSamples
+from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 
@@ -63,6 +64,13 @@ class StageSpec:
     validate: Callable[[Mapping[str, Any]], None]
 
 
+def _validate_sample(cfg: Mapping[str, Any]) -> None:
+    sample.SampleParams.from_config(cfg["sample"])
+    seed = cfg.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed = {seed!r}: expected an integer >= 0")
+
+
 def _sample(ctx: StageContext, inputs: Mapping[str, Any]) -> ApproachSamples:
     params = sample.SampleParams.from_config(ctx.cfg["sample"])
     return sample.run(params, ctx.obj, int(ctx.cfg["seed"]), progress=ctx.progress)
@@ -77,6 +85,6 @@ STAGES: dict[str, StageSpec] = {
         reads_hand=False,
         inputs=(),
         compute=_sample,
-        validate=lambda cfg: sample.SampleParams.from_config(cfg["sample"]) and None,
+        validate=_validate_sample,
     ),
 }

@@ -78,27 +78,56 @@ class ArtifactStore:
     """A local (or object-storage) Icechunk repository of stage artifacts.
 
     Args:
-        path: repository folder; created on first use.
+        path: repository folder.
         branch: the branch results are committed to.
+        create: create the repository now if it does not exist; otherwise it is
+            created by the first write, so a run that fails before writing leaves
+            no store behind (reads of a missing store find nothing).
     """
 
-    def __init__(self, path: str | Path, branch: str = "main") -> None:
+    def __init__(self, path: str | Path, branch: str = "main", create: bool = True) -> None:
         self.path = Path(path).expanduser().resolve()
         self.branch = branch
         self.lock = FileLock(str(self.path) + ".lock")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with self.lock:
-            storage = icechunk.local_filesystem_storage(str(self.path))
-            self.repo = icechunk.Repository.open_or_create(storage)
-            # Create the root group in a setup commit: two first writers would conflict on "/".
+        self._repo: icechunk.Repository | None = None
+        if create or self.path.exists():
+            self._ensure_repo()
+
+    @property
+    def repo(self) -> icechunk.Repository:
+        return self._ensure_repo()
+
+    def exists(self) -> bool:
+        """Whether the repository has been created."""
+        return self._repo is not None or self.path.exists()
+
+    def _ensure_repo(self) -> icechunk.Repository:
+        if self._repo is None:
             try:
-                has_root = ROOT in zarr.open_group(self.repo.readonly_session(branch=branch).store, mode="r")
-            except zarr.errors.GroupNotFoundError:
-                has_root = False
-            if not has_root:
-                session = self.repo.writable_session(branch)
-                zarr.open_group(session.store, mode="a").require_group(ROOT)
-                session.commit("create artifact root")
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                with self.lock:
+                    self._open(self.branch)
+            except (OSError, icechunk.IcechunkError) as exc:
+                message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise StoreError(f"store {str(self.path)!r} cannot be opened: {message}") from None
+        assert self._repo is not None
+        return self._repo
+
+    def _open(self, branch: str) -> None:
+        storage = icechunk.local_filesystem_storage(str(self.path))
+        self._repo = icechunk.Repository.open_or_create(storage)
+        branches = sorted(self.repo.list_branches())
+        if branch not in branches:
+            raise StoreError(f"store {str(self.path)!r} has no branch {branch!r}: expected one of {branches}")
+        # Create the root group in a setup commit: two first writers would conflict on "/".
+        try:
+            has_root = ROOT in zarr.open_group(self.repo.readonly_session(branch=branch).store, mode="r")
+        except zarr.errors.GroupNotFoundError:
+            has_root = False
+        if not has_root:
+            session = self.repo.writable_session(branch)
+            zarr.open_group(session.store, mode="a").require_group(ROOT)
+            session.commit("create artifact root")
 
     def _root(self, snapshot: str | None = None, tag: str | None = None) -> zarr.Group:
         try:
@@ -115,10 +144,12 @@ class ArtifactStore:
 
     def has(self, stage: str, key: str) -> bool:
         """Whether the branch tip holds the result of ``stage`` with cache ``key``."""
-        return _group_path(stage, key) in self._root()
+        return self.exists() and _group_path(stage, key) in self._root()
 
     def keys(self, stage: str, snapshot: str | None = None, tag: str | None = None) -> list[str]:
         """Cache keys of every stored result of ``stage``."""
+        if not self.exists():
+            return []
         root = self._root(snapshot, tag)
         if f"{ROOT}/{stage}" not in root:
             return []
@@ -161,7 +192,17 @@ class ArtifactStore:
     def tag(self, name: str, snapshot: str | None = None) -> None:
         """Tag ``snapshot`` (default: the branch tip)."""
         with self.lock:
-            self.repo.create_tag(name, snapshot or self.tip())
+            snapshot = snapshot or self.tip()
+            if name in self.repo.list_tags():
+                if self.repo.lookup_tag(name) == snapshot:
+                    return
+                raise StoreError(
+                    f"store {str(self.path)!r}: tag {name!r} already names another snapshot (tags are immutable)"
+                )
+            try:
+                self.repo.create_tag(name, snapshot)
+            except icechunk.IcechunkError as exc:
+                raise StoreError(f"store {str(self.path)!r}: cannot tag {name!r}: {str(exc).splitlines()[0]}") from None
 
     def history(self) -> list[tuple[str, str]]:
         """(snapshot id, message) from the branch tip back to the repository's creation."""
