@@ -54,3 +54,116 @@ class ApproachSamples:
             f"({int(self.surface_functional.sum())} on the functional part), "
             f"SDF grid {'x'.join(map(str, self.sdf_values.shape))} at {self.sdf_spacing * 1000:.1f} mm"
         )
+
+
+#: Outcome codes of a reach trial, from worst to best; a point's code is its best trial's.
+REACH_OUTCOMES: tuple[str, ...] = ("no_ik", "joint_limits", "orientation", "penetration", "reachable")
+
+
+@dataclass(frozen=True)
+class ReachMap:
+    """Output of the reach stage: functional reachability and score per approach point.
+
+    N approach points (the sample stage's order), F functional-finger DOF, C chain joints,
+    V mesh vertices.
+
+    Attributes:
+        reachable: (N,) bool, some trial put the pad on the functional point within
+            tolerance, facing t, within joint limits, without penetration.
+        outcome: (N,) int8, index into REACH_OUTCOMES of the point's best trial.
+        outcome_counts: (N, len(REACH_OUTCOMES)) int32, trials per outcome.
+        score: (N,) weighted directional manipulability of the best reachable trial
+            (metres per radian, J in m/rad; 0 where unreachable).
+        score_normalised: (N,) score / p99, clipped to [0, 1].
+        vertex_score: (V,) normalised score interpolated onto the mesh vertices.
+        T_object_palm: (N, 4, 4) palm body pose of the best trial (object frame).
+        finger_dofs: (N, F) actuated DOF values of the functional finger, radians.
+        finger_joints: (N, C) joint values of its chain, radians.
+        position_error: (N,) metres, pad to functional point, best trial.
+        angle_error: (N,) radians, pad normal to t, best trial.
+        penetration: (N,) metres, deepest collision-sphere penetration of palm and finger, best trial.
+        finger: functional finger name; dof_names: its DOF (F); joint_names: its chain joints (C).
+        trials: trials per point. p99: the normalising score. reachable_fraction: of the N points.
+        object_name, hand_name: what it was computed for.
+    """
+
+    STAGE: ClassVar[str] = "reach"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    reachable: np.ndarray
+    outcome: np.ndarray
+    outcome_counts: np.ndarray
+    score: np.ndarray
+    score_normalised: np.ndarray
+    vertex_score: np.ndarray
+    T_object_palm: np.ndarray
+    finger_dofs: np.ndarray
+    finger_joints: np.ndarray
+    position_error: np.ndarray
+    angle_error: np.ndarray
+    penetration: np.ndarray
+    finger: str
+    dof_names: list[str]
+    joint_names: list[str]
+    trials: int
+    p99: float
+    reachable_fraction: float
+    object_name: str
+    hand_name: str
+
+    def summary(self) -> str:
+        """Reachable fraction, score distribution and why the rest failed."""
+        counts = np.bincount(self.outcome.astype(np.int64), minlength=len(REACH_OUTCOMES))
+        failed = ", ".join(f"{REACH_OUTCOMES[i]} {counts[i]}" for i in range(len(REACH_OUTCOMES) - 1) if counts[i])
+        s = self.score_normalised[self.reachable]
+        dist = "no scores"
+        if s.size:
+            q1, q2, q3 = np.quantile(s, [0.25, 0.5, 0.75])
+            dist = f"normalised score median {q2:.2f}, quartiles {q1:.2f}-{q3:.2f}"
+        return (
+            f"finger {self.finger}: {self.reachable.sum()}/{len(self.reachable)} points reachable "
+            f"({100 * self.reachable_fraction:.1f} %), {self.trials} trials each; {dist}; "
+            f"p99 {self.p99:.4g} m/rad; unreachable: {failed or 'none'}"
+        )
+
+
+@dataclass(frozen=True)
+class Heatmap:
+    """Output of the cluster stage: the approach heatmap and its refined region.
+
+    Attributes:
+        point_score: (N,) the full normalised heatmap per approach point (from reach).
+        point_refined: (N,) the refined heatmap: point_score inside the selected cluster, 0 elsewhere.
+        labels: (N,) int32 HDBSCAN cluster label per point (-1: noise or unreachable).
+        region: (N,) bool, the point lies in the selected cluster.
+        vertex_score: (V,) full heatmap on the mesh vertices.
+        vertex_refined: (V,) refined heatmap on the mesh vertices.
+        selected: label of the selected cluster.
+        cluster_sizes, cluster_mean_scores: per label 0..K-1.
+        object_name, hand_name, finger: what it was computed for.
+    """
+
+    STAGE: ClassVar[str] = "cluster"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    point_score: np.ndarray
+    point_refined: np.ndarray
+    labels: np.ndarray
+    region: np.ndarray
+    vertex_score: np.ndarray
+    vertex_refined: np.ndarray
+    selected: int
+    cluster_sizes: list[int]
+    cluster_mean_scores: list[float]
+    object_name: str
+    hand_name: str
+    finger: str
+
+    def summary(self) -> str:
+        """Cluster count and the selected cluster's size."""
+        k = len(self.cluster_sizes)
+        return (
+            f"{k} clusters over {int((self.labels >= 0).sum())} clustered points; selected cluster "
+            f"{self.selected}: {int(self.region.sum())} points, mean score "
+            f"{self.cluster_mean_scores[self.selected]:.2f}"
+        )

@@ -27,7 +27,7 @@ class PalmSpec:
 
     body: str
     point: np.ndarray  # (3,) metres
-    approach: np.ndarray  # (3,) unit; the hand moves along -approach onto an object
+    approach: np.ndarray  # (3,) unit outward palm normal; the hand moves along it onto an object
     standoff: float  # metres
 
 

@@ -6,7 +6,7 @@ model: barrett.xml
 palm:
   body: palm
   point: [0.0, 0.0, 0.0]          # centre of the palm face
-  approach: [0.0, 0.0, 1.0]       # outward palm normal; the hand approaches along -approach
+  approach: [0.0, 0.0, 1.0]       # outward palm normal: the hand moves along it onto an object
   standoff: 0.002
 
 fingers:

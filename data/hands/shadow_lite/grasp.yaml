@@ -6,7 +6,7 @@ model: shadow_lite.xml
 palm:
   body: palm
   point: [0.004, -0.0085, 0.05]   # centre of the palmar face
-  approach: [0.0, -1.0, 0.0]      # outward palm normal; the hand approaches along -approach
+  approach: [0.0, -1.0, 0.0]      # outward palm normal: the hand moves along it onto an object
   standoff: 0.002                 # gap kept between palm face and object in placements
 
 fingers:                          # chains from the palm to the fingertip pad
