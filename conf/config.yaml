@@ -7,7 +7,8 @@ defaults:
 # Stages to run, in graph order (upstream stages are added); null = all implemented.
 stages: null
 seed: 0
-device: cpu
+device: cpu                 # torch device of the batched stages: cpu or cuda
+functional_finger: null     # null: the object's role (index, thumb) mapped by the hand; or a finger name
 
 store:
   path: outputs/store       # Icechunk repository (relative to the working directory)
@@ -19,6 +20,24 @@ sample:
   surface_samples: 20000    # dense surface samples for nearest-point queries
   sdf_spacing: 0.0025       # SDF grid cell, m
   sdf_margin: 0.03          # SDF grid margin around the mesh bounds, m
+
+reach:                      # functional reachability IK (stages/reach.py)
+  trials: 64                # palm rolls / IK restarts per point (paper: 5)
+  iterations: 25            # damped least-squares iterations
+  position_tolerance: 0.003 # pad to functional point, m
+  angle_tolerance_deg: 25.0 # pad normal to the function direction, degrees
+  penetration_tolerance: 0.002  # allowed palm/finger collision-sphere depth, m
+  orientation_weight: 0.01  # secondary pad-normal task weight, m/rad
+  damping: 0.003            # damping of the position step, m
+  max_step: 0.3             # largest DOF change per iteration, rad
+  batch_size: 65536         # trials per tensor batch
+  neighbours: 6             # approach points averaged per mesh vertex
+
+cluster:                    # HDBSCAN refinement (stages/cluster.py)
+  min_cluster_size: 5
+  min_samples: 3
+  selection_epsilon: 0.0    # m
+  neighbours: 6
 
 hydra:
   run:

@@ -159,6 +159,10 @@ def run_pipeline(
         assert hand is not None
         return hand
 
+    ctx0 = StageContext(cfg=cfg, obj=obj, hand_loader=hand_loader, progress=lambda fraction, what: None)
+    for name in stages:
+        STAGES[name].preflight(ctx0)
+
     store_cfg = cfg.get("store") or {}
     store = ArtifactStore(
         store_cfg.get("path", "outputs/store"), branch=store_cfg.get("branch", "main"), create=False

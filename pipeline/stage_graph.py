@@ -13,8 +13,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from stages import sample
-from stages.artifacts import ApproachSamples
+from stages import cluster, reach, sample
+from stages.artifacts import ApproachSamples, Heatmap, ReachMap
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -52,6 +52,8 @@ class StageSpec:
         inputs: upstream stages whose artifacts the stage consumes.
         compute: adapter ``(ctx, inputs) -> artifact``.
         validate: checks the stage's config before anything runs (raises ConfigError).
+        preflight: checks that need the object and hand (e.g. the functional finger), run
+            for every requested stage before any stage computes, so bad input writes nothing.
     """
 
     name: str
@@ -62,6 +64,7 @@ class StageSpec:
     inputs: tuple[str, ...]
     compute: Callable[[StageContext, Mapping[str, Any]], Any]
     validate: Callable[[Mapping[str, Any]], None]
+    preflight: Callable[[StageContext], None] = lambda ctx: None
 
 
 def _validate_sample(cfg: Mapping[str, Any]) -> None:
@@ -76,6 +79,23 @@ def _sample(ctx: StageContext, inputs: Mapping[str, Any]) -> ApproachSamples:
     return sample.run(params, ctx.obj, int(ctx.cfg["seed"]), progress=ctx.progress)
 
 
+def functional_finger(ctx: StageContext) -> str:
+    """The run's functional finger: the ``functional_finger`` override or the object's role, mapped by the hand."""
+    return reach.resolve_functional_finger(ctx.hand, ctx.obj, ctx.cfg.get("functional_finger"))
+
+
+def _reach(ctx: StageContext, inputs: Mapping[str, Any]) -> ReachMap:
+    params = reach.ReachParams.from_config(ctx.cfg["reach"])
+    return reach.run(
+        params, inputs["sample"], ctx.obj, ctx.hand, functional_finger(ctx), int(ctx.cfg["seed"]), ctx.progress
+    )
+
+
+def _cluster(ctx: StageContext, inputs: Mapping[str, Any]) -> Heatmap:
+    params = cluster.ClusterParams.from_config(ctx.cfg["cluster"])
+    return cluster.run(params, inputs["reach"], inputs["sample"], ctx.obj)
+
+
 STAGES: dict[str, StageSpec] = {
     "sample": StageSpec(
         name="sample",
@@ -86,5 +106,26 @@ STAGES: dict[str, StageSpec] = {
         inputs=(),
         compute=_sample,
         validate=_validate_sample,
+    ),
+    "reach": StageSpec(
+        name="reach",
+        artifact=ReachMap,
+        reads=("reach", "seed", "functional_finger"),
+        object_facets=("geometry", "finger"),
+        reads_hand=True,
+        inputs=("sample",),
+        compute=_reach,
+        validate=lambda cfg: reach.ReachParams.from_config(cfg["reach"]) and None,
+        preflight=lambda ctx: functional_finger(ctx) and None,
+    ),
+    "cluster": StageSpec(
+        name="cluster",
+        artifact=Heatmap,
+        reads=("cluster",),
+        object_facets=("geometry",),
+        reads_hand=False,
+        inputs=("reach", "sample"),
+        compute=_cluster,
+        validate=lambda cfg: cluster.ClusterParams.from_config(cfg["cluster"]) and None,
     ),
 }

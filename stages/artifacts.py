@@ -72,8 +72,8 @@ class ReachMap:
             tolerance, facing t, within joint limits, without penetration.
         outcome: (N,) int8, index into REACH_OUTCOMES of the point's best trial.
         outcome_counts: (N, len(REACH_OUTCOMES)) int32, trials per outcome.
-        score: (N,) weighted directional manipulability of the best reachable trial
-            (metres per radian, J in m/rad; 0 where unreachable).
+        score: (N,) weighted directional manipulability of the best reachable trial,
+            m^2/rad^2 (J in m/rad; 0 where unreachable).
         score_normalised: (N,) score / p99, clipped to [0, 1].
         vertex_score: (V,) normalised score interpolated onto the mesh vertices.
         T_object_palm: (N, 4, 4) palm body pose of the best trial (object frame).
@@ -81,7 +81,8 @@ class ReachMap:
         finger_joints: (N, C) joint values of its chain, radians.
         position_error: (N,) metres, pad to functional point, best trial.
         angle_error: (N,) radians, pad normal to t, best trial.
-        penetration: (N,) metres, deepest collision-sphere penetration of palm and finger, best trial.
+        penetration: (N,) metres, deepest collision-sphere penetration of palm and finger, best trial
+            (NaN where the pad never met the part, so no collision check ran).
         finger: functional finger name; dof_names: its DOF (F); joint_names: its chain joints (C).
         trials: trials per point. p99: the normalising score. reachable_fraction: of the N points.
         object_name, hand_name: what it was computed for.
@@ -123,7 +124,7 @@ class ReachMap:
         return (
             f"finger {self.finger}: {self.reachable.sum()}/{len(self.reachable)} points reachable "
             f"({100 * self.reachable_fraction:.1f} %), {self.trials} trials each; {dist}; "
-            f"p99 {self.p99:.4g} m/rad; unreachable: {failed or 'none'}"
+            f"p99 {self.p99:.3g} m^2/rad^2; unreachable: {failed or 'none'}"
         )
 
 
@@ -140,6 +141,8 @@ class Heatmap:
         vertex_refined: (V,) refined heatmap on the mesh vertices.
         selected: label of the selected cluster.
         cluster_sizes, cluster_mean_scores: per label 0..K-1.
+        clustered: False when there were too few reachable points for HDBSCAN (or all were
+            noise) and every reachable point was taken as cluster 0.
         object_name, hand_name, finger: what it was computed for.
     """
 
@@ -155,6 +158,7 @@ class Heatmap:
     selected: int
     cluster_sizes: list[int]
     cluster_mean_scores: list[float]
+    clustered: bool
     object_name: str
     hand_name: str
     finger: str
@@ -162,8 +166,9 @@ class Heatmap:
     def summary(self) -> str:
         """Cluster count and the selected cluster's size."""
         k = len(self.cluster_sizes)
+        how = "" if self.clustered else " (too few reachable points for HDBSCAN: all taken as one cluster)"
         return (
-            f"{k} clusters over {int((self.labels >= 0).sum())} clustered points; selected cluster "
+            f"{k} clusters{how} over {int((self.labels >= 0).sum())} clustered points; selected cluster "
             f"{self.selected}: {int(self.region.sum())} points, mean score "
             f"{self.cluster_mean_scores[self.selected]:.2f}"
         )

@@ -202,6 +202,52 @@ class KinematicTree:
             joint_anchors = joint_axes
         return BodyPoses(torch.stack(Rs, dim=-3), torch.stack(ps, dim=-2), joint_axes, joint_anchors)
 
+    def ancestors(self, body: int) -> list[int]:
+        """Bodies from the tree's root down to ``body`` (world body 0 excluded)."""
+        path = []
+        b = body
+        while b > 0:
+            path.append(b)
+            b = self.parent[b]
+        return path[::-1]
+
+    def forward_body(
+        self, q: torch.Tensor, body: int, T_world_root: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[int, tuple[torch.Tensor, torch.Tensor]]]:
+        """Pose of one body, computing only its ancestors (the fast path for IK).
+
+        Args:
+            q: joint values, (..., n_joints).
+            body: the body index.
+            T_world_root: optional pose (..., 4, 4) of the model's world frame.
+
+        Returns:
+            R (..., 3, 3), p (..., 3) of ``body``, and for every joint on its path
+            the world axis and anchor, (..., 3) each, keyed by joint index.
+        """
+        q = q.to(dtype=self.dtype, device=self.device) - self.qpos0
+        batch = q.shape[:-1]
+        if T_world_root is None:
+            R = torch.eye(3, dtype=self.dtype, device=self.device).expand(*batch, 3, 3)
+            p = torch.zeros(*batch, 3, dtype=self.dtype, device=self.device)
+        else:
+            T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
+            R, p = T_world_root[..., :3, :3].expand(*batch, 3, 3), T_world_root[..., :3, 3].expand(*batch, 3)
+        joints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        for b in self.ancestors(body):
+            p = p + (R @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
+            R = R @ self.R_parent_body[b]
+            for j in self.body_joints[b]:
+                axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
+                anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+                joints[j] = (axis_w, anchor_w)
+                if self.is_hinge[j]:
+                    R = R @ axis_angle_matrix(self.joint_axis[j], q[..., j])
+                    p = anchor_w - (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+                else:
+                    p = p + axis_w * q[..., j : j + 1]
+        return R, p, joints
+
     def point_jacobian(
         self,
         poses: BodyPoses,

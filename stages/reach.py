@@ -1,0 +1,393 @@
+"""The reach stage: functional reachability and the approach heatmap (paper, Algorithm 1).
+
+For every approach point p (outward normal n) and every trial, the palm is
+placed on p: its contact point at p + standoff * n, its outward normal along -n,
+and a roll about n drawn per trial (stratified over the circle). The functional
+finger's chain (palm to fingertip pad) must then put the pad on the object's
+functional meeting point, with the pad's outward normal along the function
+direction t (so the pad presses along t), within joint limits. All points x
+trials are solved at once by damped least squares on the shared torch
+kinematics core, in the palm frame, over the finger's actuated DOF (couplings
+applied), clamped to their limits after every step:
+
+    delta_a = P e_pos + N (J_rot N)^+ (n x t - J_rot P e_pos),
+    P = J_pos^T (J_pos J_pos^T + damping^2 I)^-1,  N = I - P J_pos,
+
+a task-priority scheme: the pad position first, the pad normal in what is left
+(the 3-DOF fingers have no freedom left, the 4-DOF thumb has one). A trial is
+*reachable* when the pad is within the position tolerance of the meeting
+point, its normal within the angle tolerance of t, and no collision sphere of
+the palm or the functional finger penetrates the object (SDF grid) deeper than
+the penetration tolerance. Failed trials are classified (REACH_OUTCOMES) by
+how far they got: no IK solution, only with joints at a limit, wrong pad
+orientation, or penetration.
+
+Each reachable trial is scored by the weighted directional manipulability
+(:mod:`stages.manipulability`); a point keeps its best trial. Scores are
+normalised by their 99th percentile (clipped to [0, 1]) and interpolated onto
+the mesh vertices by inverse-distance weighting of the nearest approach points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
+from stages.errors import StageInputError
+from stages.hand_model import HandModel
+from stages.manipulability import directional_manipulability
+from stages.object_geometry import SDFGrid
+from stages.object_model import ObjectModel
+from stages.params import get_float, get_int, reject_unknown
+
+NO_IK, JOINT_LIMITS, ORIENTATION, PENETRATION, REACHABLE = range(len(REACH_OUTCOMES))
+
+
+@dataclass(frozen=True)
+class ReachParams:
+    """Parameters of the reach stage (config group ``reach``).
+
+    Attributes:
+        trials: palm rolls (IK restarts) per approach point (paper: 5).
+        iterations: damped least-squares iterations.
+        position_tolerance: pad to meeting point, metres.
+        angle_tolerance_deg: pad normal to t, degrees.
+        penetration_tolerance: allowed collision-sphere depth, metres.
+        orientation_weight: weight of the secondary pad-normal task, m/rad (its damping is
+            damping / weight); 0 ignores the normal while solving.
+        damping: damping of the position step, metres.
+        max_step: largest DOF change per iteration, radians.
+        batch_size: trials solved per tensor batch (memory bound).
+        neighbours: approach points averaged per mesh vertex.
+    """
+
+    trials: int = 64
+    iterations: int = 25
+    position_tolerance: float = 0.003
+    angle_tolerance_deg: float = 25.0
+    penetration_tolerance: float = 0.002
+    orientation_weight: float = 0.01
+    damping: float = 0.003
+    max_step: float = 0.3
+    batch_size: int = 65536
+    neighbours: int = 6
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> ReachParams:
+        names = set(cls.__dataclass_fields__)
+        reject_unknown(cfg, names, "reach")
+        return cls(
+            trials=get_int(cfg, "trials", "reach", minimum=1),
+            iterations=get_int(cfg, "iterations", "reach", minimum=1),
+            position_tolerance=get_float(cfg, "position_tolerance", "reach", minimum=0.0, maximum=0.05, strict=True),
+            angle_tolerance_deg=get_float(cfg, "angle_tolerance_deg", "reach", minimum=0.0, maximum=180.0, strict=True),
+            penetration_tolerance=get_float(cfg, "penetration_tolerance", "reach", minimum=0.0, maximum=0.05),
+            orientation_weight=get_float(cfg, "orientation_weight", "reach", minimum=0.0, maximum=1.0),
+            damping=get_float(cfg, "damping", "reach", minimum=0.0, maximum=1.0),
+            max_step=get_float(cfg, "max_step", "reach", minimum=0.0, maximum=math.pi, strict=True),
+            batch_size=get_int(cfg, "batch_size", "reach", minimum=1),
+            neighbours=get_int(cfg, "neighbours", "reach", minimum=1),
+        )
+
+
+def resolve_functional_finger(hand: HandModel, obj: ObjectModel, override: str | None = None) -> str:
+    """The hand's finger for the object's functional role (or an explicit finger name).
+
+    Raises:
+        StageInputError: the role or finger does not exist on the hand or cannot be functional.
+    """
+    wanted = override or obj.functional_finger
+    finger = hand.meta.roles.get(wanted, wanted)
+    if finger not in hand.finger_names:
+        choices = sorted(set(hand.meta.roles) | set(hand.meta.functional_fingers))
+        raise StageInputError(
+            f"functional finger {wanted!r} is not a role or finger of hand {hand.name!r}: expected one of {choices}"
+        )
+    if finger not in hand.meta.functional_fingers:
+        raise StageInputError(
+            f"finger {finger!r} of hand {hand.name!r} cannot be functional: "
+            f"expected one of {list(hand.meta.functional_fingers)}"
+        )
+    return finger
+
+
+class FingerChain:
+    """The functional finger as an IK problem: its DOF, chain joints, pad and collision spheres."""
+
+    def __init__(self, hand: HandModel, finger: str) -> None:
+        self.hand = hand
+        self.finger = finger
+        f = hand.finger_index(finger)
+        self.joints = hand.finger_joints[finger]
+        coupling = hand.coupling[self.joints]  # (C, n_dof)
+        self.dofs = [int(d) for d in torch.nonzero(coupling.abs().sum(0) > 0).flatten()]
+        self.coupling = coupling[:, self.dofs]  # (C, F)
+        self.offset = hand.joint_offset[self.joints]
+        self.lower, self.upper = hand.a_lower[self.dofs], hand.a_upper[self.dofs]
+        self.pad_body = int(hand.pad_body[f])
+        self.pad_point, self.pad_normal = hand.pad_point[f], hand.pad_normal[f]
+        # Joints off the chain stay at 0 clamped into their range.
+        self.q_rest = hand.clamp_joints(torch.zeros(hand.n_joints, dtype=hand.dtype, device=hand.device))
+        path = set(hand.tree.ancestors(self.pad_body)) | {hand.palm_body}
+        self.sphere_mask = torch.tensor([int(b) in path for b in hand.sphere_body], device=hand.device)
+
+    @property
+    def dof_names(self) -> list[str]:
+        return [self.hand.dof_names[d] for d in self.dofs]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [self.hand.joint_names[j] for j in self.joints]
+
+    def joint_values(self, a: torch.Tensor) -> torch.Tensor:
+        """Full joint vectors (..., n_joints) with the chain set from finger DOF ``a`` (..., F)."""
+        q = self.q_rest.expand(*a.shape[:-1], -1).clone()
+        q[..., self.joints] = self.offset + a @ self.coupling.T
+        return q
+
+    def pad(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Pad point and normal (..., 3) in the palm frame, and DOF Jacobians (..., 3, F) of position and rotation."""
+        q = self.joint_values(a)
+        R, p, axes = self.hand.tree.forward_body(q, self.pad_body)
+        pad = p + (R @ self.pad_point.unsqueeze(-1)).squeeze(-1)
+        normal = (R @ self.pad_normal.unsqueeze(-1)).squeeze(-1)
+        ax = torch.stack([axes[j][0] for j in self.joints], dim=-1)  # (..., 3, C)
+        anchor = torch.stack([axes[j][1] for j in self.joints], dim=-1)
+        hinge = torch.tensor([self.hand.tree.is_hinge[j] for j in self.joints], device=ax.device)
+        lin = torch.where(hinge, torch.linalg.cross(ax, pad.unsqueeze(-1) - anchor, dim=-2), ax)
+        rot = torch.where(hinge, ax, torch.zeros_like(ax))
+        return pad, normal, lin @ self.coupling, rot @ self.coupling
+
+
+def palm_placements(
+    hand: HandModel, points: np.ndarray, normals: np.ndarray, trials: int, generator: torch.Generator
+) -> torch.Tensor:
+    """Palm body poses T_object_palm (N, trials, 4, 4) on each approach point, rolls stratified over the circle.
+
+    The palm's contact point sits at p + standoff * n and its outward normal along -n.
+    """
+    dt, dev = hand.dtype, hand.device
+    p = torch.as_tensor(points, dtype=dt, device=dev)
+    n = torch.as_tensor(normals, dtype=dt, device=dev)
+    n = n / torch.linalg.norm(n, dim=-1, keepdim=True)
+    a_palm = hand.palm_approach
+    # A palm-frame axis perpendicular to the approach axis.
+    e = torch.eye(3, dtype=dt, device=dev)[int(torch.argmin(torch.abs(a_palm)))]
+    u_palm = e - (e @ a_palm) * a_palm
+    u_palm = u_palm / torch.linalg.norm(u_palm)
+    B_palm = torch.stack([a_palm, u_palm, torch.linalg.cross(a_palm, u_palm, dim=-1)], dim=-1)  # (3, 3)
+    # Object-frame targets: a' = -n, u' = a perpendicular of n rolled by theta about n.
+    ref = torch.where(
+        (torch.abs(n[:, 0]) < 0.9).unsqueeze(-1),
+        torch.tensor([1.0, 0.0, 0.0], dtype=dt, device=dev).expand_as(n),
+        torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=dev).expand_as(n),
+    )
+    b1 = ref - (ref * n).sum(-1, keepdim=True) * n
+    b1 = b1 / torch.linalg.norm(b1, dim=-1, keepdim=True)
+    b2 = torch.linalg.cross(n, b1, dim=-1)
+    jitter = torch.rand(len(points), trials, generator=generator, dtype=dt).to(dev)
+    theta = 2 * math.pi * (torch.arange(trials, dtype=dt, device=dev) + jitter) / trials  # (N, K)
+    u = torch.cos(theta).unsqueeze(-1) * b1.unsqueeze(1) + torch.sin(theta).unsqueeze(-1) * b2.unsqueeze(1)
+    a = (-n).unsqueeze(1).expand_as(u)
+    B_obj = torch.stack([a, u, torch.linalg.cross(a, u, dim=-1)], dim=-1)  # (N, K, 3, 3)
+    R = B_obj @ B_palm.T
+    contact = p + hand.meta.palm.standoff * n
+    t = contact.unsqueeze(1) - (R @ hand.palm_point.unsqueeze(-1)).squeeze(-1)
+    T = torch.zeros(len(points), trials, 4, 4, dtype=dt, device=dev)
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Solutions of a batch of pad-placement problems (all tensors share the batch shape B).
+
+    Attributes:
+        dofs: (B, F) finger DOF values. position_error: (B,) metres. angle_error: (B,) radians.
+        at_limit: (B,) some DOF within 1e-4 rad of a limit.
+    """
+
+    dofs: torch.Tensor
+    position_error: torch.Tensor
+    angle_error: torch.Tensor
+    at_limit: torch.Tensor
+
+
+def solve_pad_ik(
+    chain: FingerChain,
+    target_palm: torch.Tensor,
+    direction_palm: torch.Tensor,
+    a0: torch.Tensor,
+    params: ReachParams,
+) -> IKResult:
+    """Damped least squares for the pad on ``target_palm`` facing ``direction_palm`` (B, 3), from ``a0`` (B, F)."""
+    a = a0.clone()
+    lam2 = params.damping**2
+    eye3 = torch.eye(3, dtype=a.dtype, device=a.device)
+    eye_f = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
+    lo, hi = chain.lower, chain.upper
+    for _ in range(params.iterations):
+        pad, normal, J_pos, J_rot = chain.pad(a)
+        e_pos = target_palm - pad
+        e_rot = torch.linalg.cross(normal, direction_palm, dim=-1)
+        # Rotations about the pad normal do not change it: drop that component.
+        J_rot = J_rot - normal.unsqueeze(-1) * (normal.unsqueeze(-2) @ J_rot)
+        # Primary task: pad position, damped pseudo-inverse.
+        P = J_pos.transpose(-1, -2) @ torch.linalg.inv(J_pos @ J_pos.transpose(-1, -2) + lam2 * eye3)
+        step = (P @ e_pos.unsqueeze(-1)).squeeze(-1)
+        # Secondary task in the position task's null space: turn the pad normal toward t.
+        if params.orientation_weight > 0:
+            N = eye_f - P @ J_pos
+            JrN = J_rot @ N
+            rest = e_rot - (J_rot @ step.unsqueeze(-1)).squeeze(-1)
+            inner = JrN @ JrN.transpose(-1, -2) + (lam2 / params.orientation_weight**2) * eye3
+            step2 = JrN.transpose(-1, -2) @ torch.linalg.solve(inner, rest.unsqueeze(-1))
+            step = step + (N @ step2).squeeze(-1)
+        step = step.clamp(-params.max_step, params.max_step)
+        a = torch.maximum(torch.minimum(a + step, hi), lo)
+    pad, normal, _, _ = chain.pad(a)
+    cos = (normal * direction_palm).sum(-1).clamp(-1.0, 1.0)
+    at_limit = ((a - lo) < 1e-4).any(-1) | ((hi - a) < 1e-4).any(-1)
+    return IKResult(a, torch.linalg.norm(target_palm - pad, dim=-1), torch.arccos(cos), at_limit)
+
+
+def penetration_depth(chain: FingerChain, a: torch.Tensor, T_object_palm: torch.Tensor, sdf: SDFGrid) -> torch.Tensor:
+    """Deepest penetration (B,) of the palm's and the functional finger's collision spheres, metres (<= 0: free)."""
+    hand = chain.hand
+    centers = hand.spheres(chain.joint_values(a), T_world_palm=T_object_palm)[..., chain.sphere_mask, :]
+    d, _ = sdf(centers)
+    return (hand.sphere_radius[chain.sphere_mask] - d).amax(dim=-1)
+
+
+def interpolate_to_vertices(vertices: np.ndarray, points: np.ndarray, values: np.ndarray, k: int) -> np.ndarray:
+    """Inverse-square-distance average (V,) of ``values`` (N,) at the ``k`` approach points nearest each vertex."""
+    k = min(k, len(points))
+    dist, idx = cKDTree(points).query(vertices, k=k)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    w = 1.0 / np.maximum(dist, 1e-6) ** 2
+    return (w * values[idx]).sum(1) / w.sum(1)
+
+
+def run(
+    params: ReachParams,
+    samples: ApproachSamples,
+    obj: ObjectModel,
+    hand: HandModel,
+    finger: str,
+    seed: int,
+    progress: Callable[[float, str], None] | None = None,
+) -> ReachMap:
+    """Functional reachability and score of every approach point.
+
+    Args:
+        params: stage parameters.
+        samples: approach points and the object's SDF grid (sample stage).
+        obj: the object (functional point and direction).
+        hand: the hand (its device and dtype are used for all tensors).
+        finger: the functional finger (see :func:`resolve_functional_finger`).
+        seed: random seed of rolls and IK starts.
+        progress: optional callback (fraction done, what).
+
+    Raises:
+        StageInputError: no approach point is reachable (the functional point is out of the finger's reach).
+    """
+    if samples.object_hash != obj.content_hash():
+        raise StageInputError(f"approach samples are of another object ({samples.object_name!r}): rerun sample")
+    report = progress or (lambda fraction, what: None)
+    dt, dev = hand.dtype, hand.device
+    gen = torch.Generator().manual_seed(int(seed))
+    chain = FingerChain(hand, finger)
+    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, device=dev, dtype=dt)
+    N, K, F = len(samples.points), params.trials, len(chain.dofs)
+    T = palm_placements(hand, samples.points, samples.normals, K, gen).reshape(N * K, 4, 4)
+    R, p = T[:, :3, :3], T[:, :3, 3]
+    f = torch.as_tensor(obj.functional_point, dtype=dt, device=dev)
+    t = torch.as_tensor(obj.function_direction, dtype=dt, device=dev)
+    target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
+    direction = t @ R  # R^T t for every placement, (N * K, 3)
+    a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(N * K, F, generator=gen, dtype=dt).to(dev)
+
+    outcome = torch.empty(N * K, dtype=torch.long, device=dev)
+    score = torch.zeros(N * K, dtype=dt, device=dev)
+    dofs = torch.empty(N * K, F, dtype=dt, device=dev)
+    pos_err = torch.empty(N * K, dtype=dt, device=dev)
+    ang_err = torch.empty(N * K, dtype=dt, device=dev)
+    depth = torch.empty(N * K, dtype=dt, device=dev)
+    angle_tol = math.radians(params.angle_tolerance_deg)
+    for start in range(0, N * K, params.batch_size):
+        sl = slice(start, min(start + params.batch_size, N * K))
+        report(start / (N * K), "IK")
+        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], params)
+        pos_ok = res.position_error <= params.position_tolerance
+        ang_ok = res.angle_error <= angle_tol
+        # Collision checks only where the pad already meets the part (the expensive part of a trial).
+        pen = torch.full_like(res.position_error, float("nan"))
+        cand = pos_ok & ang_ok
+        if bool(cand.any()):
+            pen[cand] = penetration_depth(chain, res.dofs[cand], T[sl][cand], sdf)
+        free = pen <= params.penetration_tolerance
+        code = torch.where(res.at_limit, JOINT_LIMITS, NO_IK)
+        code = torch.where(pos_ok, ORIENTATION, code)
+        code = torch.where(cand, PENETRATION, code)
+        code = torch.where(cand & free, REACHABLE, code)
+        outcome[sl], dofs[sl], pos_err[sl], ang_err[sl], depth[sl] = code, res.dofs, res.position_error, res.angle_error, pen
+        ok = code == REACHABLE
+        if bool(ok.any()):
+            _, _, J_pos, _ = chain.pad(res.dofs[ok])
+            score[sl][ok] = directional_manipulability(J_pos, direction[sl][ok], res.dofs[ok], chain.lower, chain.upper)
+    report(0.95, "scores")
+
+    outcome, score = outcome.reshape(N, K), score.reshape(N, K)
+    # Best trial per point: highest outcome, then highest score, then smallest position error.
+    rank = outcome.to(dt) * 1e6 + score * 1e3 - pos_err.reshape(N, K)
+    best = torch.argmax(rank, dim=1)
+    rows = torch.arange(N, device=dev)
+    flat = rows * K + best
+    point_outcome = outcome[rows, best]
+    reachable = point_outcome == REACHABLE
+    if not bool(reachable.any()):
+        counts = torch.bincount(outcome.flatten(), minlength=len(REACH_OUTCOMES)).tolist()
+        why = ", ".join(f"{n} {c}" for n, c in zip(REACH_OUTCOMES[:-1], counts[:-1], strict=True) if c)
+        raise StageInputError(
+            f"finger {finger!r} of {hand.name!r} reaches the functional point of {obj.name!r} from no palm "
+            f"placement: reachable fraction 0 of {N} points x {K} trials ({why}); check the functional point "
+            "and finger, or raise reach.trials"
+        )
+    point_score = torch.where(reachable, score[rows, best], torch.zeros_like(score[rows, best])).cpu().numpy()
+    p99 = float(np.quantile(point_score[reachable.cpu().numpy()], 0.99))
+    normalised = np.clip(point_score / max(p99, 1e-12), 0.0, 1.0)
+    vertex = interpolate_to_vertices(np.asarray(obj.mesh.vertices), samples.points, normalised, params.neighbours)
+    best_dofs = dofs[flat]
+    counts = torch.stack([(outcome == c).sum(1) for c in range(len(REACH_OUTCOMES))], dim=1)
+    report(1.0, "done")
+    return ReachMap(
+        reachable=reachable.cpu().numpy(),
+        outcome=point_outcome.to(torch.int8).cpu().numpy(),
+        outcome_counts=counts.to(torch.int32).cpu().numpy(),
+        score=point_score,
+        score_normalised=normalised,
+        vertex_score=vertex,
+        T_object_palm=T[flat].cpu().numpy(),
+        finger_dofs=best_dofs.cpu().numpy(),
+        finger_joints=(chain.offset + best_dofs @ chain.coupling.T).cpu().numpy(),
+        position_error=pos_err[flat].cpu().numpy(),
+        angle_error=ang_err[flat].cpu().numpy(),
+        penetration=depth[flat].cpu().numpy(),
+        finger=finger,
+        dof_names=chain.dof_names,
+        joint_names=chain.joint_names,
+        trials=K,
+        p99=p99,
+        reachable_fraction=float(reachable.float().mean()),
+        object_name=obj.name,
+        hand_name=hand.name,
+    )
+

@@ -1,0 +1,53 @@
+"""Cluster selection on synthetic blobs of known size and score."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stages.cluster import ClusterParams, cluster_points, select_cluster
+
+
+def blobs(specs: list[tuple[tuple[float, float, float], int, float]], seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    pts, scores, truth = [], [], []
+    for k, (center, n, score) in enumerate(specs):
+        pts.append(np.asarray(center) + 0.008 * rng.normal(size=(n, 3)))
+        scores.append(np.clip(score + 0.02 * rng.normal(size=n), 0, 1))
+        truth.append(np.full(n, k))
+    return np.concatenate(pts), np.concatenate(scores), np.concatenate(truth)
+
+
+def recovered(labels: np.ndarray, truth: np.ndarray, label: int) -> int:
+    """The true blob that cluster ``label`` recovered (all its members from one blob)."""
+    members = truth[labels == label]
+    assert len(set(members.tolist())) == 1
+    return int(members[0])
+
+
+def test_hdbscan_recovers_blobs_and_selection_takes_the_score_mass() -> None:
+    # Masses: A 60 x 0.9 = 54, B 150 x 0.5 = 75, C 30 x 1.0 = 30 -> B.
+    pts, scores, truth = blobs([((0, 0, 0), 60, 0.9), ((0.2, 0, 0), 150, 0.5), ((0, 0.2, 0), 30, 1.0)])
+    labels = cluster_points(pts, ClusterParams())
+    assert len(set(labels[labels >= 0].tolist())) == 3
+    chosen = select_cluster(labels, scores)
+    assert recovered(labels, truth, chosen) == 1
+    assert (labels == chosen).sum() >= 0.9 * 150
+
+
+def test_a_big_poor_cluster_loses_to_a_good_one() -> None:
+    # Masses: A 60 x 0.9 = 54, B 150 x 0.3 = 45 -> A, although B is larger.
+    pts, scores, truth = blobs([((0, 0, 0), 60, 0.9), ((0.2, 0, 0), 150, 0.3)], seed=1)
+    labels = cluster_points(pts, ClusterParams())
+    assert recovered(labels, truth, select_cluster(labels, scores)) == 0
+
+
+def test_ties_go_to_the_larger_cluster_and_noise_is_never_selected() -> None:
+    labels = np.array([0, 0, 1, 1, 1, 1, -1, -1])
+    scores = np.array([1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 1.0, 1.0])
+    assert select_cluster(labels, scores) == 1
+    assert select_cluster(np.full(4, -1), np.ones(4)) == -1
+
+
+def test_too_few_points_are_not_clustered() -> None:
+    pts = np.zeros((3, 3))
+    assert np.all(cluster_points(pts, ClusterParams(min_cluster_size=5)) == -1)

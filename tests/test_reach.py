@@ -1,0 +1,132 @@
+"""The reach stage: IK against forward kinematics, re-checks of reachable points, brute force, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config import compose
+from stages import reach, sample
+from stages.errors import StageInputError
+from stages.hand_model import HandModel
+from stages.object_geometry import signed_distance
+from stages.object_model import load_object
+
+PARAMS = reach.ReachParams(trials=16)
+SAMPLE = sample.SampleParams(points=200, surface_samples=6000, sdf_spacing=0.003, sdf_margin=0.03)
+
+
+def hand_of(name: str) -> HandModel:
+    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
+
+
+@pytest.fixture(scope="module")
+def remote_case():
+    """The flat remote with the Shadow thumb: the object, hand, samples and a reach result."""
+    cfg = compose(["+object=remote", "+hand=shadow"])
+    obj = load_object(cfg["object"])
+    hand = HandModel.load(cfg["hand"]["metadata"])
+    samples = sample.run(SAMPLE, obj, seed=0)
+    finger = reach.resolve_functional_finger(hand, obj)
+    return obj, hand, samples, finger, reach.run(PARAMS, samples, obj, hand, finger, seed=0)
+
+
+@pytest.mark.parametrize(("hand_name", "finger"), [("shadow", "ff"), ("shadow", "th"), ("barrett", "f1")])
+def test_targets_from_forward_kinematics_are_found(hand_name: str, finger: str) -> None:
+    hand = hand_of(hand_name)
+    chain = reach.FingerChain(hand, finger)
+    g = torch.Generator().manual_seed(0)
+    n, restarts = 2000, 4
+    span = chain.upper - chain.lower
+    a_true = chain.lower + span * torch.rand(n, len(chain.dofs), generator=g, dtype=torch.float64)
+    pad, normal, _, _ = chain.pad(a_true)
+    a0 = chain.lower + span * torch.rand(n * restarts, len(chain.dofs), generator=g, dtype=torch.float64)
+    res = reach.solve_pad_ik(chain, pad.repeat(restarts, 1), normal.repeat(restarts, 1), a0, reach.ReachParams())
+    ok = (res.position_error <= 3e-3) & (res.angle_error <= math.radians(25))
+    found = ok.reshape(restarts, n).any(0).double().mean().item()
+    print(f"{hand_name} {finger}: {100 * found:.2f} % of FK targets found with {restarts} restarts")
+    assert found >= 0.99
+
+
+def test_far_targets_are_unreachable() -> None:
+    hand = hand_of("shadow")
+    chain = reach.FingerChain(hand, "ff")
+    g = torch.Generator().manual_seed(1)
+    dirs = torch.nn.functional.normalize(torch.randn(500, 3, generator=g, dtype=torch.float64), dim=-1)
+    target = 0.4 * dirs
+    a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(500, 3, generator=g, dtype=torch.float64)
+    res = reach.solve_pad_ik(chain, target, dirs, a0, reach.ReachParams())
+    assert torch.all(res.position_error > 0.2)
+
+
+def test_reachable_points_recheck_with_plain_forward_kinematics(remote_case) -> None:
+    obj, hand, samples, finger, out = remote_case
+    assert out.reachable.any()
+    chain = reach.FingerChain(hand, finger)
+    f = hand.finger_index(finger)
+    for i in np.nonzero(out.reachable)[0]:
+        q = chain.q_rest.clone()
+        q[chain.joints] = torch.tensor(out.finger_joints[i])
+        T = torch.tensor(out.T_object_palm[i])
+        pads = hand.pads(q, T_world_palm=T)
+        assert np.linalg.norm(pads.position[f].numpy() - obj.functional_point) <= 3e-3
+        cos = float(pads.normal[f].numpy() @ obj.function_direction)
+        assert math.degrees(math.acos(min(1.0, cos))) <= 25.0
+        # Exact mesh distance (libigl), not the SDF grid: palm and finger spheres do not penetrate
+        # beyond the tolerance (plus the grid's interpolation error, well under 1 mm).
+        centers = hand.spheres(q, T_world_palm=T)[chain.sphere_mask].numpy()
+        depth = hand.sphere_radius[chain.sphere_mask].numpy() - signed_distance(obj.mesh, centers)
+        assert depth.max() <= PARAMS.penetration_tolerance + 1e-3
+        # The palm sits on the approach point, facing into the object.
+        palm = hand.palm_frame(T)
+        np.testing.assert_allclose(palm.position[0].numpy(), samples.points[i] + hand.meta.palm.standoff * samples.normals[i], atol=1e-9)
+        assert float(palm.normal[0].numpy() @ samples.normals[i]) == pytest.approx(-1.0)
+    # Unreachable points score zero; normalised scores are in [0, 1] with the p99 point at 1.
+    assert np.all(out.score[~out.reachable] == 0)
+    assert 0 <= out.score_normalised.min() and out.score_normalised.max() == pytest.approx(1.0)
+    assert out.vertex_score.shape == (len(obj.mesh.vertices),)
+
+
+def test_brute_force_rarely_finds_what_the_stage_missed(remote_case) -> None:
+    obj, hand, samples, finger, out = remote_case
+    rng = np.random.default_rng(0)
+    missed = np.nonzero(~out.reachable)[0]
+    sub = rng.choice(missed, size=min(40, len(missed)), replace=False)
+    subset = dataclasses.replace(samples, points=samples.points[sub], normals=samples.normals[sub], faces=samples.faces[sub])
+    brute = reach.ReachParams(trials=PARAMS.trials * 50)
+    try:
+        found = reach.run(brute, subset, obj, hand, finger, seed=1).reachable.mean()
+    except StageInputError:
+        found = 0.0
+    print(f"brute force with 50x restarts found {100 * found:.1f} % of {len(sub)} points the stage called unreachable")
+    assert found <= 0.05
+
+
+def test_unknown_or_unusable_functional_finger(remote_case) -> None:
+    obj, hand, _, _, _ = remote_case
+    with pytest.raises(StageInputError, match="'pinky' is not a role or finger"):
+        reach.resolve_functional_finger(hand, obj, "pinky")
+    with pytest.raises(StageInputError, match="'rf' of hand 'shadow_lite' cannot be functional"):
+        reach.resolve_functional_finger(hand, obj, "rf")
+    assert reach.resolve_functional_finger(hand, obj, "index") == "ff"
+
+
+def test_out_of_reach_functional_point_says_so(remote_case) -> None:
+    obj, hand, samples, finger, _ = remote_case
+    far = dataclasses.replace(obj, functional_point=obj.functional_point + np.array([0.0, 0.0, 0.5]))
+    far_samples = dataclasses.replace(samples, object_hash=far.content_hash())
+    with pytest.raises(StageInputError, match="reachable fraction 0 of 200 points"):
+        reach.run(PARAMS, far_samples, far, hand, finger, seed=0)
+
+
+def test_bad_reach_params() -> None:
+    from stages.errors import ConfigError
+
+    base = dataclasses.asdict(reach.ReachParams())
+    for key, value in [("trials", 0), ("position_tolerance", 0.0), ("angle_tolerance_deg", -5.0), ("iterations", "x")]:
+        with pytest.raises(ConfigError, match=f"reach.{key}"):
+            reach.ReachParams.from_config({**base, key: value})
