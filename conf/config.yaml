@@ -23,7 +23,8 @@ sample:
 
 reach:                      # functional reachability IK (stages/reach.py)
   trials: 64                # palm rolls / IK restarts per point (paper: 5)
-  iterations: 25            # damped least-squares iterations
+  iterations: 20            # damped least-squares iterations at the sampled palm roll
+  roll_iterations: 15       # further iterations that also refine the roll
   position_tolerance: 0.003 # pad to functional point, m
   angle_tolerance_deg: 25.0 # pad normal to the function direction, degrees
   penetration_tolerance: 0.002  # allowed palm/finger collision-sphere depth, m

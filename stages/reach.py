@@ -13,8 +13,11 @@ applied), clamped to their limits after every step:
     delta_a = P e_pos + N (J_rot N)^+ (n x t - J_rot P e_pos),
     P = J_pos^T (J_pos J_pos^T + damping^2 I)^-1,  N = I - P J_pos,
 
-a task-priority scheme: the pad position first, the pad normal in what is left
-(the 3-DOF fingers have no freedom left, the 4-DOF thumb has one). A trial is
+a task-priority scheme: the pad position first, the pad normal in what is left.
+Besides the finger's DOF, the palm's roll about its approach axis is a variable:
+each trial starts from its sampled roll and the solver refines it (a 3-DOF
+finger then has one freedom left for the pad normal, the Barrett's 2-DOF
+finger enough to reach a point at all). A trial is
 *reachable* when the pad is within the position tolerance of the meeting
 point, its normal within the angle tolerance of t, and no collision sphere of
 the palm or the functional finger penetrates the object (SDF grid) deeper than
@@ -56,7 +59,8 @@ class ReachParams:
 
     Attributes:
         trials: palm rolls (IK restarts) per approach point (paper: 5).
-        iterations: damped least-squares iterations.
+        iterations: damped least-squares iterations at the sampled palm roll.
+        roll_iterations: further iterations that also refine the palm roll.
         position_tolerance: pad to meeting point, metres.
         angle_tolerance_deg: pad normal to t, degrees.
         penetration_tolerance: allowed collision-sphere depth, metres.
@@ -69,7 +73,8 @@ class ReachParams:
     """
 
     trials: int = 64
-    iterations: int = 25
+    iterations: int = 20
+    roll_iterations: int = 15
     position_tolerance: float = 0.003
     angle_tolerance_deg: float = 25.0
     penetration_tolerance: float = 0.002
@@ -86,6 +91,7 @@ class ReachParams:
         return cls(
             trials=get_int(cfg, "trials", "reach", minimum=1),
             iterations=get_int(cfg, "iterations", "reach", minimum=1),
+            roll_iterations=get_int(cfg, "roll_iterations", "reach", minimum=0),
             position_tolerance=get_float(cfg, "position_tolerance", "reach", minimum=0.0, maximum=0.05, strict=True),
             angle_tolerance_deg=get_float(cfg, "angle_tolerance_deg", "reach", minimum=0.0, maximum=180.0, strict=True),
             penetration_tolerance=get_float(cfg, "penetration_tolerance", "reach", minimum=0.0, maximum=0.05),
@@ -210,14 +216,31 @@ class IKResult:
     """Solutions of a batch of pad-placement problems (all tensors share the batch shape B).
 
     Attributes:
-        dofs: (B, F) finger DOF values. position_error: (B,) metres. angle_error: (B,) radians.
+        dofs: (B, F) finger DOF values. roll: (B,) palm roll correction about the approach axis, radians.
+        position_error: (B,) metres. angle_error: (B,) radians.
         at_limit: (B,) some DOF within 1e-4 rad of a limit.
     """
 
     dofs: torch.Tensor
+    roll: torch.Tensor
     position_error: torch.Tensor
     angle_error: torch.Tensor
     at_limit: torch.Tensor
+
+
+def roll_about_approach(chain: FingerChain, phi: torch.Tensor) -> torch.Tensor:
+    """Palm-frame transforms G (..., 4, 4) turning the palm by ``phi`` about its approach axis through its contact point."""
+    hand = chain.hand
+    a, c = hand.palm_approach, hand.palm_point
+    K = torch.zeros(3, 3, dtype=a.dtype, device=a.device)
+    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -a[2], a[1], a[2], -a[0], -a[1], a[0]
+    s, co = torch.sin(phi)[..., None, None], torch.cos(phi)[..., None, None]
+    R = torch.eye(3, dtype=a.dtype, device=a.device) + s * K + (1 - co) * (K @ K)
+    G = torch.zeros(*phi.shape, 4, 4, dtype=a.dtype, device=a.device)
+    G[..., :3, :3] = R
+    G[..., :3, 3] = c - (R @ c.unsqueeze(-1)).squeeze(-1)
+    G[..., 3, 3] = 1.0
+    return G
 
 
 def solve_pad_ik(
@@ -226,17 +249,55 @@ def solve_pad_ik(
     direction_palm: torch.Tensor,
     a0: torch.Tensor,
     params: ReachParams,
+    refine_roll: bool = True,
 ) -> IKResult:
-    """Damped least squares for the pad on ``target_palm`` facing ``direction_palm`` (B, 3), from ``a0`` (B, F)."""
+    """Task-priority damped least squares: pad on ``target_palm``, facing ``direction_palm`` (B, 3), from ``a0`` (B, F).
+
+    With ``refine_roll`` the palm's roll about its approach axis (through its contact
+    point) is a fourth, unbounded variable: turning the palm by phi is turning the
+    target by -phi in the palm frame. The returned roll composes as
+    ``T_object_palm @ roll_about_approach(chain, roll)``.
+    """
     a = a0.clone()
+    phi = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
     lam2 = params.damping**2
     eye3 = torch.eye(3, dtype=a.dtype, device=a.device)
-    eye_f = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
+    n_var = a.shape[-1] + int(refine_roll)
+    eye_v = torch.eye(n_var, dtype=a.dtype, device=a.device)
     lo, hi = chain.lower, chain.upper
-    for _ in range(params.iterations):
+    axis, c = chain.hand.palm_approach, chain.hand.palm_point
+
+    def rolled(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        G_inv = torch.linalg.inv(roll_about_approach(chain, phi))
+        tgt = (G_inv[:, :3, :3] @ target_palm.unsqueeze(-1)).squeeze(-1) + G_inv[:, :3, 3]
+        return tgt, (G_inv[:, :3, :3] @ direction_palm.unsqueeze(-1)).squeeze(-1)
+
+    target, direction = target_palm, direction_palm
+    angle_tol = math.radians(params.angle_tolerance_deg)
+
+    def evaluate(a: torch.Tensor, phi: torch.Tensor) -> IKResult:
+        tgt, dirn = rolled(phi) if refine_roll else (target_palm, direction_palm)
+        pad, normal, _, _ = chain.pad(a)
+        cos = (normal * dirn).sum(-1).clamp(-1.0, 1.0)
+        at_limit = ((a - lo) < 1e-4).any(-1) | ((hi - a) < 1e-4).any(-1)
+        return IKResult(a, phi, torch.linalg.norm(tgt - pad, dim=-1), torch.arccos(cos), at_limit)
+
+    first: IKResult | None = None
+    for it in range(params.iterations + (params.roll_iterations if refine_roll else 0)):
+        if refine_roll and it == params.iterations:
+            first = evaluate(a, phi)
+        # Phase 1 at the sampled roll; phase 2 refines the roll from there (a cold start
+        # with a free roll drifts into fewer basins).
+        roll_now = refine_roll and it >= params.iterations
+        if roll_now:
+            target, direction = rolled(phi)
         pad, normal, J_pos, J_rot = chain.pad(a)
-        e_pos = target_palm - pad
-        e_rot = torch.linalg.cross(normal, direction_palm, dim=-1)
+        if roll_now:
+            # Rolling the palm by +phi moves the target by -phi about the axis: as if the pad moved by +phi.
+            J_pos = torch.cat([J_pos, torch.linalg.cross(axis.expand_as(target), target - c, dim=-1).unsqueeze(-1)], -1)
+            J_rot = torch.cat([J_rot, axis.expand_as(target).unsqueeze(-1)], -1)
+        e_pos = target - pad
+        e_rot = torch.linalg.cross(normal, direction, dim=-1)
         # Rotations about the pad normal do not change it: drop that component.
         J_rot = J_rot - normal.unsqueeze(-1) * (normal.unsqueeze(-2) @ J_rot)
         # Primary task: pad position, damped pseudo-inverse.
@@ -244,18 +305,29 @@ def solve_pad_ik(
         step = (P @ e_pos.unsqueeze(-1)).squeeze(-1)
         # Secondary task in the position task's null space: turn the pad normal toward t.
         if params.orientation_weight > 0:
-            N = eye_f - P @ J_pos
+            N = (eye_v if roll_now else eye_v[:-1, :-1] if refine_roll else eye_v) - P @ J_pos
             JrN = J_rot @ N
             rest = e_rot - (J_rot @ step.unsqueeze(-1)).squeeze(-1)
             inner = JrN @ JrN.transpose(-1, -2) + (lam2 / params.orientation_weight**2) * eye3
             step2 = JrN.transpose(-1, -2) @ torch.linalg.solve(inner, rest.unsqueeze(-1))
             step = step + (N @ step2).squeeze(-1)
         step = step.clamp(-params.max_step, params.max_step)
-        a = torch.maximum(torch.minimum(a + step, hi), lo)
-    pad, normal, _, _ = chain.pad(a)
-    cos = (normal * direction_palm).sum(-1).clamp(-1.0, 1.0)
-    at_limit = ((a - lo) < 1e-4).any(-1) | ((hi - a) < 1e-4).any(-1)
-    return IKResult(a, torch.linalg.norm(target_palm - pad, dim=-1), torch.arccos(cos), at_limit)
+        a = torch.maximum(torch.minimum(a + step[:, : a.shape[-1]], hi), lo)
+        if roll_now:
+            phi = torch.remainder(phi + step[:, -1] + math.pi, 2 * math.pi) - math.pi
+    last = evaluate(a, phi)
+    if first is None:
+        return last
+    # Keep, per trial, the better of the fixed-roll and the refined-roll solution.
+    def rank(r: IKResult) -> torch.Tensor:
+        pos_ok = r.position_error <= params.position_tolerance
+        return 2.0 * (pos_ok & (r.angle_error <= angle_tol)) + pos_ok - r.position_error
+
+    take = rank(last) >= rank(first)
+    pick = lambda x, y: torch.where(take.reshape(-1, *([1] * (x.dim() - 1))), x, y)  # noqa: E731
+    return IKResult(*(pick(x, y) for x, y in zip(
+        (last.dofs, last.roll, last.position_error, last.angle_error, last.at_limit),
+        (first.dofs, first.roll, first.position_error, first.angle_error, first.at_limit), strict=True)))
 
 
 def penetration_depth(chain: FingerChain, a: torch.Tensor, T_object_palm: torch.Tensor, sdf: SDFGrid) -> torch.Tensor:
@@ -326,6 +398,9 @@ def run(
         sl = slice(start, min(start + params.batch_size, N * K))
         report(start / (N * K), "IK")
         res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], params)
+        G = roll_about_approach(chain, res.roll)
+        T[sl] = T[sl] @ G
+        direction[sl] = (G[:, :3, :3].transpose(-1, -2) @ direction[sl].unsqueeze(-1)).squeeze(-1)
         pos_ok = res.position_error <= params.position_tolerance
         ang_ok = res.angle_error <= angle_tol
         # Collision checks only where the pad already meets the part (the expensive part of a trial).

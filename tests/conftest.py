@@ -144,7 +144,7 @@ def assert_artifacts_equal(a: Any, b: Any) -> None:
             assert isinstance(y, np.ndarray), field.name
             assert y.dtype == x.dtype, f"{field.name}: dtype {y.dtype} != {x.dtype}"
             assert y.shape == x.shape, f"{field.name}: shape {y.shape} != {x.shape}"
-            assert np.array_equal(x, y), f"{field.name}: values differ"
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{field.name}: values differ"
         else:
             assert type(y) is type(x), f"{field.name}: {type(y).__name__} != {type(x).__name__}"
             assert y == x, f"{field.name}: {y!r} != {x!r}"

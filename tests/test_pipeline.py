@@ -224,7 +224,7 @@ CONFIG_ERRORS = [
         ObjectSpecError,
         "not on the surface",
     ),
-    ("point-far-from-part", ["object.functional_point=[0.0084,0.022,0.06]"], ObjectSpecError, "functional_point"),
+    ("point-far-from-part", ["object.functional_point=[-0.0663,0.045,0.06]"], ObjectSpecError, "functional_point"),
     ("zero-direction", ["object.function_direction=[0,0,0]"], ObjectSpecError, "function_direction = [0.0, 0.0, 0.0]"),
 ]
 

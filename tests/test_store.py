@@ -52,7 +52,11 @@ def _real_artifact(cls: type, tmp_path: Path) -> object:
     """An artifact made by running its real stage (small settings), or random when not implemented."""
     if cls.STAGE not in STAGES:
         return random_artifact(cls, seed=3)
-    result, _ = run(overrides(tmp_path / "source", f"stages=[{cls.STAGE}]"))
+    if cls.STAGE == "sample":
+        result, _ = run(overrides(tmp_path / "source", f"stages=[{cls.STAGE}]"))
+    else:  # the slim remote with the Shadow thumb has reachable points even at small settings
+        extra = ("sample.points=300", "reach.trials=16")
+        result, _ = run(overrides(tmp_path / "source", f"stages=[{cls.STAGE}]", *extra, obj="remote_slim"))
     artifact = result.artifacts[cls.STAGE]
     assert type(artifact) is cls
     return artifact
@@ -150,7 +154,7 @@ def test_cache_hits_and_misses_ycb(tmp_path: Path) -> None:
 
     # What it reads reruns it under a new key: its parameters, the seed, the object's geometry spec.
     new_keys = set()
-    for extra in ("sample.points=60", "seed=1", "object.functional_point=[0.0086,0.022,0.027]"):
+    for extra in ("sample.points=60", "seed=1", "object.functional_point=[-0.0661,0.045,0.027]"):
         status, new_key = again(extra)
         assert status == "computed", extra
         assert new_key != key, extra

@@ -1,0 +1,800 @@
+"""Offscreen PNG figures of a run, rendered with MuJoCo (EGL; Mesa llvmpipe on CPU machines).
+
+:func:`render_heatmap` draws the paper's Fig. 5 (left column): the object coloured by the
+full approach heatmap (blue scale) with the refined, selected region in red, the
+functional point and function direction t, and optionally the hand posed at the best
+point of the selected region, from two opposite views side by side.
+
+The scene is built programmatically with :class:`mujoco.MjSpec`. MuJoCo has no
+per-vertex colours, so the object's faces are split into colour bins, one mesh geom
+(with its own rgba) per bin. The hand is drawn by posing its model with
+``mj_kinematics`` and copying each geom, at its object-frame pose, into the scene
+(:func:`posed_hand_geoms`, shared with :mod:`pipeline.recording`).
+
+Frames: everything is drawn in the object frame (metres). ``ReachMap.T_object_palm[i]``
+is the pose of the hand's palm body (the MJCF root body) in the object frame.
+
+:func:`synthetic_results` makes plausible stand-in reach and cluster results for
+previews and tests; it is not the method.
+"""
+
+from __future__ import annotations
+
+import os
+
+# MuJoCo picks its GL backend from MUJOCO_GL when it is first imported: EGL renders
+# offscreen without a display (Mesa llvmpipe on CPU machines). The variables are
+# restored below, so child processes (e.g. the CLI run by tests) see the caller's environment.
+_ENV_BEFORE = {key: os.environ.get(key) for key in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+os.environ.setdefault("MUJOCO_GL", "egl")
+#: GL backend of the figures: the caller's MUJOCO_GL, else EGL.
+GL_BACKEND = os.environ["MUJOCO_GL"].lower().strip()
+
+import math  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+from PIL import Image, ImageDraw, ImageFont  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Heatmap, ReachMap  # noqa: E402
+from stages.hand_model import HandModel  # noqa: E402
+from stages.object_model import ObjectModel  # noqa: E402
+
+
+def _restore_env() -> None:
+    """Unset the GL variables this module (or mujoco.egl, which sets PYOPENGL_PLATFORM) added."""
+    for key, value in _ENV_BEFORE.items():
+        if value is None:
+            os.environ.pop(key, None)
+
+
+_restore_env()
+
+#: Heatmap colour scale (RGB in [0, 1]): light grey-blue for score 0, deep blue for 1.
+BLUE_LOW = (0.80, 0.84, 0.90)
+BLUE_HIGH = (0.03, 0.12, 0.58)
+#: Refined-region colour scale: light red for low refined score, deep red for 1.
+RED_LOW = (1.00, 0.50, 0.40)
+RED_HIGH = (0.62, 0.00, 0.02)
+#: Functional point and direction t (green, so it is neither heatmap blue nor region red).
+MARK_RGBA = (0.10, 0.72, 0.22, 1.0)
+#: The hand, translucent grey.
+HAND_RGBA = (0.50, 0.50, 0.53, 0.45)
+#: Marker of the best placement's approach point (dark grey).
+POINT_RGBA = (0.15, 0.15, 0.15, 1.0)
+#: Number of colour bins of the full heatmap and of the refined region.
+HEATMAP_BINS = 16
+REFINED_BINS = 8
+#: Vertical field of view of the cameras, degrees.
+FOVY = 35.0
+BACKGROUND = (1.0, 1.0, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Colours
+
+
+def color_scale(values: np.ndarray, low: Sequence[float], high: Sequence[float]) -> np.ndarray:
+    """Linear colour scale: RGB (n, 3) in [0, 1] of ``values`` (n,) clipped to [0, 1]."""
+    v = np.clip(np.nan_to_num(np.asarray(values, dtype=np.float64)), 0.0, 1.0)[:, None]
+    return (1.0 - v) * np.asarray(low, dtype=np.float64) + v * np.asarray(high, dtype=np.float64)
+
+
+def face_values(vertex_values: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Per-face values (F,): the mean of each face's three vertex values."""
+    return np.asarray(vertex_values, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+
+
+def refined_faces(vertex_refined: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) bool: faces of the refined (selected) region, whose mean refined vertex score is > 0."""
+    return face_values(vertex_refined, faces) > 0.0
+
+
+@dataclass(frozen=True)
+class FaceGroup:
+    """Faces of the object drawn in one colour: ``faces`` (k,) face ids, ``rgba`` (4,), of the refined region or not."""
+
+    faces: np.ndarray
+    rgba: tuple[float, float, float, float]
+    refined: bool = False
+
+
+def heatmap_face_groups(
+    faces: np.ndarray,
+    vertex_score: np.ndarray,
+    vertex_refined: np.ndarray,
+    heatmap_bins: int = HEATMAP_BINS,
+    refined_bins: int = REFINED_BINS,
+) -> list[FaceGroup]:
+    """Split the object's faces into colour bins: the full heatmap in blue, the refined region in red.
+
+    Args:
+        faces: (F, 3) mesh faces.
+        vertex_score: (V,) full normalised heatmap on the vertices, in [0, 1].
+        vertex_refined: (V,) refined heatmap on the vertices (0 outside the selected region).
+        heatmap_bins: blue bins over [0, 1].
+        refined_bins: red bins over [0, 1].
+
+    Returns:
+        Non-empty groups; faces of the refined region (:func:`refined_faces`) are red, the rest blue.
+    """
+    groups: list[FaceGroup] = []
+    red = refined_faces(vertex_refined, faces)
+    for is_red, mask, values, n, low, high in (
+        (False, ~red, face_values(vertex_score, faces), heatmap_bins, BLUE_LOW, BLUE_HIGH),
+        (True, red, face_values(vertex_refined, faces), refined_bins, RED_LOW, RED_HIGH),
+    ):
+        bins = np.minimum((np.clip(values, 0.0, 1.0) * n).astype(np.int64), n - 1)
+        for b in range(n):
+            ids = np.nonzero(mask & (bins == b))[0]
+            if ids.size:
+                r, g, bl = color_scale(np.array([b / max(n - 1, 1)]), low, high)[0]
+                groups.append(FaceGroup(ids, (float(r), float(g), float(bl), 1.0), is_red))
+    return groups
+
+
+# ----------------------------------------------------------------------------------------------
+# The hand, posed
+
+
+@dataclass(frozen=True)
+class PosedGeom:
+    """A hand geom at its pose in the object frame.
+
+    Attributes:
+        name: the geom's name (or ``geom<id>``).
+        type: a :class:`mujoco.mjtGeom` value (sphere, capsule, box, cylinder, ellipsoid, mesh).
+        size: MuJoCo's geom size (3,), metres (radius, half-length, half-extents...).
+        T: (4, 4) pose of the geom frame in the object frame (capsules and cylinders along its z).
+        rgba: the model's colour.
+        vertices, faces: the mesh in the geom frame (mesh geoms only), metres.
+    """
+
+    name: str
+    type: int
+    size: np.ndarray
+    T: np.ndarray
+    rgba: np.ndarray
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+
+    def bounding_radius(self) -> float:
+        """Radius (m) of a sphere about the geom origin that holds the geom."""
+        s = self.size
+        if self.type == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            return float(s[0] + s[1])
+        if self.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            return float(math.hypot(s[0], s[1]))
+        if self.type in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
+            return float(np.linalg.norm(s))
+        if self.type == mujoco.mjtGeom.mjGEOM_MESH and self.vertices is not None:
+            return float(np.linalg.norm(self.vertices, axis=1).max())
+        return float(s[0])
+
+
+def hand_joint_values(hand: HandModel, reach: ReachMap, index: int) -> np.ndarray:
+    """Hand joint values (n_joints,), radians, of approach point ``index`` of ``reach``.
+
+    The functional finger's chain joints (``reach.joint_names``) take ``reach.finger_joints[index]``;
+    every other joint stays at 0 clamped into its range.
+    """
+    lo = hand.q_lower.detach().cpu().numpy()
+    hi = hand.q_upper.detach().cpu().numpy()
+    q = np.clip(np.zeros(hand.n_joints), lo, hi)
+    for name, value in zip(reach.joint_names, np.asarray(reach.finger_joints[index]), strict=True):
+        q[hand.joint_names.index(name)] = float(value)
+    return q
+
+
+def posed_hand_geoms(
+    hand: HandModel, q: np.ndarray, T_object_palm: np.ndarray, collision_only: bool = True
+) -> list[PosedGeom]:
+    """The hand's geoms posed at joint values ``q`` with the palm body at ``T_object_palm``.
+
+    Args:
+        hand: the hand.
+        q: (n_joints,) joint values in :attr:`HandModel.joint_names` order, radians.
+        T_object_palm: (4, 4) palm body pose in the object frame, metres.
+        collision_only: keep only geoms that collide (contype or conaffinity non-zero).
+
+    Returns:
+        Sphere, capsule, box, cylinder, ellipsoid and mesh geoms (planes and others are left out).
+    """
+    model = hand.mj_model
+    data = mujoco.MjData(model)
+    for j, name in enumerate(hand.joint_names):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        data.qpos[model.jnt_qposadr[jid]] = float(q[j])
+    mujoco.mj_kinematics(model, data)
+    palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand.meta.palm.body)
+    T_model_palm = np.eye(4)
+    T_model_palm[:3, :3] = data.xmat[palm].reshape(3, 3)
+    T_model_palm[:3, 3] = data.xpos[palm]
+    T_object_model = np.asarray(T_object_palm, dtype=np.float64) @ np.linalg.inv(T_model_palm)
+    kinds = {
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        mujoco.mjtGeom.mjGEOM_CAPSULE,
+        mujoco.mjtGeom.mjGEOM_BOX,
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+        mujoco.mjtGeom.mjGEOM_MESH,
+    }
+    out: list[PosedGeom] = []
+    for g in range(model.ngeom):
+        gtype = int(model.geom_type[g])
+        if gtype not in kinds:
+            continue
+        if collision_only and not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        T = np.eye(4)
+        T[:3, :3] = data.geom_xmat[g].reshape(3, 3)
+        T[:3, 3] = data.geom_xpos[g]
+        vertices = faces = None
+        if gtype == mujoco.mjtGeom.mjGEOM_MESH:
+            m = int(model.geom_dataid[g])
+            va, vn = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
+            fa, fn = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
+            vertices = np.array(model.mesh_vert[va : va + vn], dtype=np.float64)
+            faces = np.array(model.mesh_face[fa : fa + fn], dtype=np.int64)
+        out.append(
+            PosedGeom(
+                name=mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}",
+                type=gtype,
+                size=np.array(model.geom_size[g], dtype=np.float64),
+                T=T_object_model @ T,
+                rgba=np.array(model.geom_rgba[g], dtype=np.float64),
+                vertices=vertices,
+                faces=faces,
+            )
+        )
+    return out
+
+
+def best_point(heatmap: Heatmap, reach: ReachMap | None = None) -> int | None:
+    """Index of the best approach point: highest ``point_refined``, else highest reachable score.
+
+    Returns None when no point has a refined score and (without ``reach``, or with no
+    reachable point) there is nothing to fall back on.
+    """
+    refined = np.asarray(heatmap.point_refined, dtype=np.float64)
+    if refined.size and float(refined.max()) > 0.0:
+        return int(np.argmax(refined))
+    if reach is not None and bool(np.any(reach.reachable)):
+        score = np.where(reach.reachable, np.asarray(reach.score_normalised, dtype=np.float64), -np.inf)
+        return int(np.argmax(score))
+    return None
+
+
+def resolve_finger(hand: HandModel, finger: str) -> str:
+    """The hand's finger for a role (``index``, ``thumb``) or finger name."""
+    return hand.meta.roles.get(finger, finger)
+
+
+# ----------------------------------------------------------------------------------------------
+# Scene
+
+
+def _rotation_to_quat(R: np.ndarray) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=np.float64).ravel())
+    return quat
+
+
+def _frame_from_z(z: np.ndarray) -> np.ndarray:
+    """A rotation (3, 3) whose z column is the unit vector ``z``."""
+    z = z / np.linalg.norm(z)
+    e = np.eye(3)[int(np.argmin(np.abs(z)))]
+    x = e - (e @ z) * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def _add_mesh(
+    spec: mujoco.MjSpec, name: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None
+) -> str:
+    """Add a mesh asset: vertices (n, 3) m, faces (k, 3), optional vertex normals (n, 3).
+
+    MuJoCo needs at least 4 vertices, so smaller meshes get unused extra vertices.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    while len(vertices) < 4:  # an unused extra vertex (a face centroid) keeps the mesh valid
+        vertices = np.vstack([vertices, vertices[faces[0]].mean(axis=0) + 1e-7 * len(vertices)])
+    mesh = spec.add_mesh()
+    mesh.name = name
+    mesh.uservert = vertices.ravel().tolist()
+    mesh.userface = faces.ravel().tolist()
+    if normals is not None and len(normals) == len(vertices):
+        mesh.usernormal = np.asarray(normals, dtype=np.float64).ravel().tolist()
+    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # open surfaces (bins) have no volume
+    return name
+
+
+def _add_visual_geom(spec: mujoco.MjSpec, **kwargs: object) -> None:
+    geom = spec.worldbody.add_geom(contype=0, conaffinity=0, **kwargs)
+    geom.castshadow = False
+
+
+@dataclass(frozen=True)
+class View:
+    """A camera: ``position`` (3,) m and rotation ``R`` (3, 3) (MuJoCo camera axes: x right, y up, -z forward)."""
+
+    position: np.ndarray
+    R: np.ndarray
+    label: str
+
+
+def view_axes(obj: ObjectModel) -> tuple[np.ndarray, list[tuple[np.ndarray, str]]]:
+    """The up vector and two opposite viewing directions (from the target toward the camera).
+
+    The object is seen across its thinnest bounding-box axis (its largest silhouette);
+    the first view leans toward the functional part's outward normal so the part faces
+    the camera, the second is the opposite side. Up is world +z when z is not the thin
+    axis, else +y.
+    """
+    ext = np.asarray(obj.mesh.extents, dtype=np.float64)
+    thin = int(np.argmin(ext))
+    up = np.eye(3)[2] if thin != 2 else np.eye(3)[1]
+    across = np.eye(3)[thin]
+    part = obj.mesh.face_normals[obj.functional_faces] * obj.mesh.area_faces[obj.functional_faces, None]
+    normal = part.sum(axis=0)
+    if np.linalg.norm(normal) < 0.3 * float(obj.mesh.area_faces[obj.functional_faces].sum()):
+        normal = -np.asarray(obj.function_direction, dtype=np.float64)
+    normal = normal / np.linalg.norm(normal)
+    side = 1.0 if normal @ across >= -0.2 else -1.0
+    lean = normal - (normal @ across) * across - (normal @ up) * up
+    d1 = side * across + 0.7 * lean + 0.35 * up
+    d2 = -side * across - 0.7 * lean + 0.35 * up
+    return up, [(d1 / np.linalg.norm(d1), "functional side"), (d2 / np.linalg.norm(d2), "opposite side")]
+
+
+def fit_view(points: np.ndarray, direction: np.ndarray, up: np.ndarray, aspect: float, label: str) -> View:
+    """A camera looking along ``-direction`` that frames all ``points`` (n, 3) with a margin.
+
+    Args:
+        points: points to keep in view, metres.
+        direction: unit vector from the target toward the camera.
+        up: approximate up vector.
+        aspect: image width / height.
+        label: the view's name.
+    """
+    z = direction / np.linalg.norm(direction)
+    y = up - (up @ z) * z
+    if np.linalg.norm(y) < 1e-6:
+        y = _frame_from_z(z)[:, 1]
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    px, py, pz = points @ x, points @ y, points @ z
+    cx, cy = 0.5 * (px.max() + px.min()), 0.5 * (py.max() + py.min())
+    center = cx * x + cy * y + float(np.mean(pz)) * z
+    tan_y = math.tan(math.radians(FOVY) / 2)
+    tan_x = tan_y * aspect
+    rel = points - center
+    margin = 1.08
+    dist = max(
+        float(np.max(np.abs(rel @ x) * margin / tan_x + rel @ z)),
+        float(np.max(np.abs(rel @ y) * margin / tan_y + rel @ z)),
+    )
+    return View(center + dist * z, np.stack([x, y, z], axis=1), label)
+
+
+def _scene(
+    obj: ObjectModel,
+    groups: list[FaceGroup],
+    hand_geoms: list[PosedGeom],
+    marker_point: np.ndarray | None,
+    views: list[View],
+    width: int,
+    height: int,
+) -> mujoco.MjModel:
+    """Compile the figure's scene: object colour bins, functional point and t, hand geoms, cameras."""
+    spec = mujoco.MjSpec()
+    spec.modelname = "figure"
+    spec.visual.global_.offwidth = width
+    spec.visual.global_.offheight = height
+    spec.visual.headlight.ambient = [0.42, 0.42, 0.42]
+    spec.visual.headlight.diffuse = [0.55, 0.55, 0.55]
+    spec.visual.headlight.specular = [0.08, 0.08, 0.08]
+    spec.visual.quality.offsamples = 4
+    sky = spec.add_texture()
+    sky.name = "sky"
+    sky.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    sky.builtin = mujoco.mjtBuiltin.mjBUILTIN_FLAT
+    sky.rgb1 = list(BACKGROUND)
+    sky.rgb2 = list(BACKGROUND)
+    sky.width = 16
+    sky.height = 16
+
+    mesh = obj.mesh
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    normals = np.asarray(mesh.vertex_normals)
+    for k, group in enumerate(groups):
+        sub = faces[group.faces]
+        used, inverse = np.unique(sub, return_inverse=True)
+        name = _add_mesh(spec, f"bin{k}", vertices[used], inverse.reshape(-1, 3), normals[used])
+        _add_visual_geom(spec, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, rgba=list(group.rgba))
+
+    diag = float(np.linalg.norm(mesh.extents))
+    p = np.asarray(obj.functional_point, dtype=np.float64)
+    t = np.asarray(obj.function_direction, dtype=np.float64)
+    r = 0.012 * diag
+    _add_visual_geom(spec, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[r, 0, 0], pos=p.tolist(), rgba=list(MARK_RGBA))
+    # t as an arrow pointing along t onto the functional point (from outside the part).
+    length = 0.16 * diag
+    head = 0.3 * length
+    tip = p - 1.1 * r * t
+    R = _frame_from_z(t)
+    _add_visual_geom(
+        spec,
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        size=[0.3 * r, (length - head) / 2, 0],
+        pos=(tip - t * (head + (length - head) / 2)).tolist(),
+        quat=_rotation_to_quat(R).tolist(),
+        rgba=list(MARK_RGBA),
+    )
+    cone = trimesh.creation.cone(radius=0.8 * r, height=head, sections=24)
+    cone_vertices = np.asarray(cone.vertices) @ R.T + tip - t * head
+    name = _add_mesh(spec, "arrow_head", cone_vertices, np.asarray(cone.faces))
+    _add_visual_geom(spec, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, rgba=list(MARK_RGBA))
+    if marker_point is not None:
+        _add_visual_geom(
+            spec,
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[0.7 * r, 0, 0],
+            pos=np.asarray(marker_point, dtype=np.float64).tolist(),
+            rgba=list(POINT_RGBA),
+        )
+
+    for k, geom in enumerate(hand_geoms):
+        kwargs: dict[str, object] = {
+            "pos": geom.T[:3, 3].tolist(),
+            "quat": _rotation_to_quat(geom.T[:3, :3]).tolist(),
+            "rgba": list(HAND_RGBA),
+        }
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH:
+            assert geom.vertices is not None and geom.faces is not None
+            kwargs["meshname"] = _add_mesh(spec, f"hand{k}", geom.vertices, geom.faces)
+        else:
+            kwargs["size"] = geom.size.tolist()
+        _add_visual_geom(spec, type=mujoco.mjtGeom(geom.type), **kwargs)
+
+    for k, view in enumerate(views):
+        cam = spec.worldbody.add_camera()
+        cam.name = f"view{k}"
+        cam.pos = view.position.tolist()
+        cam.quat = _rotation_to_quat(view.R).tolist()
+        cam.fovy = FOVY
+    return spec.compile()
+
+
+def _ensure_egl() -> None:
+    """Use MuJoCo's EGL context even when mujoco was imported before this module.
+
+    ``import mujoco`` picks its GL backend from MUJOCO_GL once; when another module imported
+    it first (without MUJOCO_GL), ``mujoco.Renderer`` would try GLFW, which needs a display.
+    With :data:`GL_BACKEND` ``egl`` this swaps in the EGL context class for the process; an
+    explicit other MUJOCO_GL (glfw, osmesa) is left alone.
+    """
+    if GL_BACKEND != "egl":
+        return
+    from mujoco.rendering.classic import gl_context
+
+    current = getattr(gl_context, "GLContext", None)
+    if current is None or not current.__module__.startswith("mujoco.egl"):
+        platform = os.environ.get("PYOPENGL_PLATFORM")
+        try:
+            from mujoco.egl import GLContext
+        except ImportError as exc:
+            raise RuntimeError(
+                f"offscreen rendering needs MuJoCo's EGL backend, which does not load ({exc}): "
+                "install libegl1 and libegl-mesa0, and leave PYOPENGL_PLATFORM unset or 'egl'"
+            ) from None
+        finally:
+            if platform is None:  # mujoco.egl sets it for PyOpenGL, already loaded by now
+                os.environ.pop("PYOPENGL_PLATFORM", None)
+        gl_context.GLContext = GLContext  # type: ignore[attr-defined]
+
+
+def _render_views(model: mujoco.MjModel, n_views: int, width: int, height: int) -> list[np.ndarray]:
+    """RGB images (height, width, 3) uint8 of the model's cameras 0..n_views-1."""
+    _ensure_egl()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    images = []
+    with mujoco.Renderer(model, height=height, width=width) as renderer:
+        for k in range(n_views):
+            renderer.update_scene(data, camera=k)
+            images.append(renderer.render().copy())
+    return images
+
+
+# ----------------------------------------------------------------------------------------------
+# Text
+
+
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    try:
+        return ImageFont.load_default(size=size)
+    except (TypeError, OSError):  # Pillow without FreeType: the fixed bitmap font
+        return ImageFont.load_default()
+
+
+def _draw_legend(
+    draw: ImageDraw.ImageDraw, title: str, width: int, band: int, region: bool, hand_note: str | None
+) -> None:
+    """Title line and colour legend in the top band (``width`` x ``band`` pixels), only what the figure shows."""
+    size = max(10, band // 3)
+    small = _font(max(9, int(size * 0.85)))
+    pad = max(4, size // 2)
+    title_size = size
+    font = _font(title_size)
+    while title_size > 8 and draw.textlength(title, font=font) > width - 2 * pad:  # narrow figures
+        title_size -= 1
+        font = _font(title_size)
+    draw.text((pad, pad // 2), title, fill=(0, 0, 0), font=font)
+    y0 = pad // 2 + size + pad // 2
+    h = max(6, size - 2)
+    x = pad
+    # Heatmap gradient bar.
+    bar = 8 * h
+    draw.text((x, y0), "heatmap 0", fill=(40, 40, 40), font=small)
+    x += int(draw.textlength("heatmap 0", font=small)) + 4
+    for i in range(bar):
+        c = color_scale(np.array([i / (bar - 1)]), BLUE_LOW, BLUE_HIGH)[0]
+        draw.line([(x + i, y0 + 1), (x + i, y0 + h)], fill=tuple(int(255 * v) for v in c))
+    x += bar + 4
+    draw.text((x, y0), "1", fill=(40, 40, 40), font=small)
+    x += int(draw.textlength("1", font=small)) + 3 * pad
+
+    def swatch(rgb: Sequence[float], text: str) -> None:
+        nonlocal x
+        draw.rectangle([x, y0 + 1, x + h, y0 + h], fill=tuple(int(255 * v) for v in rgb[:3]))
+        x += h + 4
+        draw.text((x, y0), text, fill=(40, 40, 40), font=small)
+        x += int(draw.textlength(text, font=small)) + 3 * pad
+
+    if region:
+        swatch(RED_HIGH, "selected (refined) region")
+    swatch(MARK_RGBA, "functional point, direction t")
+    if hand_note:
+        swatch((0.62, 0.62, 0.65), hand_note)
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+
+
+def render_heatmap(
+    obj: ObjectModel,
+    heatmap: Heatmap,
+    path: str | Path,
+    *,
+    samples: ApproachSamples | None = None,
+    reach: ReachMap | None = None,
+    hand: HandModel | None = None,
+    width: int = 1200,
+    height: int = 600,
+) -> Path:
+    """Render the approach heatmap of ``obj`` as a PNG (the paper's Fig. 5, left column).
+
+    Two opposite views side by side (the first leaning toward the functional part): the
+    object coloured by the full heatmap (light grey-blue 0 to deep blue 1,
+    :data:`HEATMAP_BINS` bins), the selected region (faces whose refined vertex score is
+    > 0) in red by refined score, the functional point (green sphere) and the function
+    direction t (green arrow), and a title/legend band at the top. With ``reach`` and
+    ``hand``, the hand is drawn translucent grey at the best point (highest
+    ``point_refined``; without a refined region, the best reachable point), its palm
+    at ``reach.T_object_palm`` and the functional finger's chain at ``reach.finger_joints``;
+    with ``samples`` that point is marked (dark grey sphere).
+
+    Args:
+        obj: the object; its mesh's vertices must match ``heatmap.vertex_score``.
+        heatmap: the cluster stage's result.
+        path: PNG file to write (its folder is created).
+        samples: the sample stage's approach points (optional).
+        reach: the reach stage's result (optional): reachable fraction and the best placement.
+        hand: the hand of ``reach`` (needed to draw it).
+        width, height: image size, pixels.
+
+    Returns:
+        The written path.
+
+    Raises:
+        ValueError: the heatmap's vertex arrays do not match the mesh, or the size is too small.
+    """
+    n_vertices = len(obj.mesh.vertices)
+    for field in ("vertex_score", "vertex_refined"):
+        if np.asarray(getattr(heatmap, field)).shape != (n_vertices,):
+            raise ValueError(
+                f"heatmap.{field} has shape {np.asarray(getattr(heatmap, field)).shape}: expected "
+                f"({n_vertices},), one value per vertex of object {obj.name!r}"
+            )
+    if width < 200 or height < 150:
+        raise ValueError(f"figure size {width}x{height}: expected at least 200x150 pixels")
+    path = Path(path)
+    band = max(30, height // 12)
+    view_w, view_h = width // 2, height - band
+
+    groups = heatmap_face_groups(np.asarray(obj.mesh.faces), heatmap.vertex_score, heatmap.vertex_refined)
+    best = best_point(heatmap, reach)
+    hand_geoms: list[PosedGeom] = []
+    hand_note = None
+    if reach is not None and hand is not None and best is not None:
+        q = hand_joint_values(hand, reach, best)
+        hand_geoms = posed_hand_geoms(hand, q, np.asarray(reach.T_object_palm[best]))
+        refined = float(np.asarray(heatmap.point_refined)[best]) > 0
+        hand_note = f"hand at {'best refined' if refined else 'best reachable'} point {best}"
+    marker = None if samples is None or best is None else np.asarray(samples.points[best])
+
+    points = [np.asarray(obj.mesh.vertices, dtype=np.float64)]
+    for geom in hand_geoms:
+        rad = geom.bounding_radius()
+        points.append(geom.T[:3, 3] + np.concatenate([np.eye(3), -np.eye(3)]) * rad)
+    points_all = np.concatenate(points)
+    up, directions = view_axes(obj)
+    views = [fit_view(points_all, d, up, view_w / view_h, label) for d, label in directions]
+
+    model = _scene(obj, groups, hand_geoms, marker, views, view_w, view_h)
+    images = _render_views(model, len(views), view_w, view_h)
+
+    canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
+    draw = ImageDraw.Draw(canvas)
+    label_font = _font(max(9, band // 4))
+    for k, (image, view) in enumerate(zip(images, views, strict=True)):
+        canvas.paste(Image.fromarray(image), (k * view_w, band))
+        draw.text((k * view_w + 6, height - band // 3 - 8), view.label, fill=(90, 90, 90), font=label_font)
+    hand_name = reach.hand_name if reach is not None else heatmap.hand_name
+    parts = [f"object {obj.name}", f"hand {hand_name}", f"finger {heatmap.finger}"]
+    if reach is not None:
+        n = len(reach.reachable)
+        parts.append(f"reachable {100 * reach.reachable_fraction:.1f} % ({int(np.sum(reach.reachable))}/{n})")
+    region = int(np.sum(heatmap.region))
+    parts.append(f"selected cluster {heatmap.selected}: {region} points" if region else "no selected region")
+    _draw_legend(draw, "   |   ".join(parts), width, band, any(g.refined for g in groups), hand_note)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Stand-in results
+
+
+def _interpolate(points: np.ndarray, values: np.ndarray, targets: np.ndarray, spacing: float) -> np.ndarray:
+    """Gaussian-weighted mean of the 8 nearest ``values`` (n,) at ``targets`` (m, 3)."""
+    k = min(8, len(points))
+    dist, idx = cKDTree(points).query(targets, k=k)
+    dist, idx = dist.reshape(len(targets), k), idx.reshape(len(targets), k)
+    w = np.exp(-0.5 * (dist / spacing) ** 2) + 1e-12
+    return (w * values[idx]).sum(axis=1) / w.sum(axis=1)
+
+
+def synthetic_results(
+    obj: ObjectModel,
+    hand: HandModel,
+    samples: ApproachSamples,
+    *,
+    finger: str | None = None,
+    reachable_fraction: float = 0.3,
+    seed: int = 0,
+) -> tuple[ReachMap, Heatmap]:
+    """Plausible stand-in reach and cluster results, for previews and tests (not the method).
+
+    Scores are a smooth function of position (highest near the functional point); a random
+    ``reachable_fraction`` of the points is reachable; the palm sits on each approach point
+    (contact point at p + standoff * n, outward normal along -n, fingers pointing toward the
+    functional point) with the functional finger's chain joints at mid-range. The selected
+    region is the reachable points within 0.15 object diagonals of the best one.
+
+    Args:
+        obj: the object.
+        hand: the hand.
+        samples: approach points on ``obj``.
+        finger: functional finger (role or name); default the object's.
+        reachable_fraction: share of reachable points, in (0, 1].
+        seed: random seed.
+    """
+    rng = np.random.default_rng(seed)
+    finger = resolve_finger(hand, finger or obj.functional_finger)
+    pts = np.asarray(samples.points, dtype=np.float64)
+    nrm = np.asarray(samples.normals, dtype=np.float64)
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    n = len(pts)
+    fp = np.asarray(obj.functional_point, dtype=np.float64)
+    diag = float(np.linalg.norm(obj.mesh.extents))
+    d = np.linalg.norm(pts - fp, axis=1)
+    smooth = np.exp(-0.5 * (d / (0.3 * diag)) ** 2) * (0.8 + 0.2 * np.sin(25.0 * pts[:, 0] + 12.0 * pts[:, 2]))
+    reachable = np.zeros(n, dtype=bool)
+    reachable[rng.choice(n, size=max(1, round(reachable_fraction * n)), replace=False)] = True
+    score = np.where(reachable, 0.02 * smooth, 0.0)
+    p99 = float(np.quantile(score[reachable], 0.99))
+    score_normalised = np.clip(score / p99, 0.0, 1.0)
+    outcome = np.where(reachable, len(REACH_OUTCOMES) - 1, rng.integers(0, len(REACH_OUTCOMES) - 1, n)).astype(np.int8)
+    trials = 8
+    outcome_counts = np.zeros((n, len(REACH_OUTCOMES)), dtype=np.int32)
+    outcome_counts[np.arange(n), outcome] = trials
+
+    # Palm placements.
+    a_palm = hand.palm_approach.detach().cpu().numpy()
+    c_palm = hand.palm_point.detach().cpu().numpy()
+    f = hand.finger_index(finger)
+    pad0 = hand.pads(hand.joint_offset.new_zeros(hand.n_joints)).position[f].detach().cpu().numpy()
+    u_palm = pad0 - c_palm
+    u_palm = u_palm - (u_palm @ a_palm) * a_palm
+    if np.linalg.norm(u_palm) < 1e-6:
+        u_palm = _frame_from_z(a_palm)[:, 0]
+    u_palm /= np.linalg.norm(u_palm)
+    B_palm = np.stack([a_palm, u_palm, np.cross(a_palm, u_palm)], axis=1)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        a = -nrm[i]
+        u = fp - pts[i]
+        u = u - (u @ a) * a
+        if np.linalg.norm(u) < 1e-6:
+            u = _frame_from_z(a)[:, 0]
+        u /= np.linalg.norm(u)
+        R = np.stack([a, u, np.cross(a, u)], axis=1) @ B_palm.T
+        T[i, :3, :3] = R
+        T[i, :3, 3] = pts[i] + hand.meta.palm.standoff * nrm[i] - R @ c_palm
+    chain = hand.finger_joints[finger]
+    lo, hi = hand.q_lower.detach().cpu().numpy(), hand.q_upper.detach().cpu().numpy()
+    mid = 0.5 * (lo + hi)
+    q = np.clip(np.zeros(hand.n_joints), lo, hi)
+    q[chain] = mid[chain]
+    coupling = hand.coupling.detach().cpu().numpy()
+    dof_idx = [k for k in range(hand.n_dof) if np.any(coupling[chain, k] != 0)]
+    dofs = hand.dofs_from_joints(hand.q_lower.new_tensor(q)).detach().cpu().numpy()[dof_idx]
+
+    spacing = math.sqrt(float(obj.mesh.area) / n)
+    vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
+    vertex_score = _interpolate(pts, score_normalised, vertices, spacing)
+    reach = ReachMap(
+        reachable=reachable,
+        outcome=outcome,
+        outcome_counts=outcome_counts,
+        score=score,
+        score_normalised=score_normalised,
+        vertex_score=vertex_score,
+        T_object_palm=T,
+        finger_dofs=np.tile(dofs, (n, 1)),
+        finger_joints=np.tile(mid[chain], (n, 1)),
+        position_error=np.where(reachable, rng.uniform(0, 0.002, n), rng.uniform(0.005, 0.05, n)),
+        angle_error=np.where(reachable, rng.uniform(0, 0.1, n), rng.uniform(0.2, 1.0, n)),
+        penetration=np.zeros(n),
+        finger=finger,
+        dof_names=[hand.dof_names[k] for k in dof_idx],
+        joint_names=[hand.joint_names[j] for j in chain],
+        trials=trials,
+        p99=p99,
+        reachable_fraction=float(reachable.mean()),
+        object_name=obj.name,
+        hand_name=hand.name,
+    )
+
+    best = int(np.argmax(np.where(reachable, score_normalised * np.exp(-d / diag), -1.0)))
+    region = reachable & (np.linalg.norm(pts - pts[best], axis=1) < 0.15 * diag)
+    labels = np.where(region, 0, np.where(reachable, 1, -1)).astype(np.int32)
+    point_refined = np.where(region, score_normalised, 0.0)
+    sizes = [int(region.sum()), int((labels == 1).sum())]
+    means = [float(score_normalised[labels == k].mean()) if sizes[k] else 0.0 for k in range(2)]
+    heatmap = Heatmap(
+        point_score=score_normalised,
+        point_refined=point_refined,
+        labels=labels,
+        region=region,
+        vertex_score=vertex_score,
+        vertex_refined=_interpolate(pts, point_refined, vertices, spacing),
+        selected=0,
+        cluster_sizes=sizes,
+        cluster_mean_scores=means,
+        clustered=True,
+        object_name=obj.name,
+        hand_name=hand.name,
+        finger=finger,
+    )
+    return reach, heatmap

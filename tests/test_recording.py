@@ -1,0 +1,174 @@
+"""Rerun recordings (pipeline/recording.py), read back with rerun.chunk.RrdReader (rerun-sdk 0.41)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from pipeline.config import compose
+from pipeline.figures import BLUE_HIGH, BLUE_LOW, color_scale, hand_joint_values, posed_hand_geoms, synthetic_results
+from pipeline.recording import placement_order, record_heatmap
+from stages.artifacts import ApproachSamples, Heatmap, ReachMap
+from stages.hand_model import HandModel
+from stages.object_model import ObjectModel, load_object
+from stages.sample import SampleParams
+from stages.sample import run as run_sample
+
+Case = tuple[ObjectModel, ApproachSamples, HandModel, ReachMap, Heatmap]
+
+
+@pytest.fixture(scope="module")
+def scan() -> tuple[ObjectModel, ApproachSamples]:
+    obj = load_object(compose(["+object=ycb_drill"])["object"])
+    samples = run_sample(SampleParams(points=300, surface_samples=3000, sdf_spacing=0.01), obj, seed=0)
+    return obj, samples
+
+
+@pytest.fixture(scope="module", params=["shadow", "barrett"])
+def case(request: pytest.FixtureRequest, scan: tuple[ObjectModel, ApproachSamples]) -> Case:
+    obj, samples = scan
+    hand = HandModel.load(compose([f"+hand={request.param}"])["hand"]["metadata"])
+    reach, heatmap = synthetic_results(obj, hand, samples, seed=2)
+    return obj, samples, hand, reach, heatmap
+
+
+def read(path: Path) -> dict[str, pa.Table]:
+    """Entity path -> all its rows (chunks concatenated) of the file's recording."""
+    reader = RrdReader(path)
+    assert len(reader.recordings()) == 1
+    batches: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+    for chunk in reader.stream().to_chunks():
+        batches[chunk.entity_path].append(chunk.to_record_batch())
+    return {entity: pa.Table.from_batches(b) for entity, b in batches.items()}
+
+
+def row_at(table: pa.Table, column: str, point: int) -> Any:
+    """The value of ``column`` in the row logged at ``point`` on the timeline ``point``."""
+    index = table.column("point").to_pylist().index(point)
+    return table.column(column)[index].as_py()
+
+
+def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def unpack_rgba(packed: list[int]) -> np.ndarray:
+    """(n, 4) uint8 of rerun's packed 0xRRGGBBAA colours."""
+    v = np.asarray(packed, dtype=np.uint32)
+    return np.stack([(v >> 24) & 255, (v >> 16) & 255, (v >> 8) & 255, v & 255], axis=1).astype(np.int64)
+
+
+def test_recording_holds_object_points_and_placements(case: Case, tmp_path: Path) -> None:
+    obj, samples, hand, reach, heatmap = case
+    path = record_heatmap(tmp_path / "run" / "heatmap.rrd", obj, samples, reach, heatmap, hand)
+    assert path == tmp_path / "run" / "heatmap.rrd"
+    assert sorted(p.name for p in path.parent.iterdir()) == ["heatmap.rrd"], "wrote something else"
+    assert path.read_bytes()[:4] == b"RRF2" and path.stat().st_size > 10_000
+    tables = read(path)
+    for entity in (
+        "/object/heatmap",
+        "/object/refined",
+        "/object/functional_point",
+        "/object/function_direction",
+        "/points",
+        "/normals",
+        "/summary/reach",
+        "/summary/cluster",
+        "/placement/palm",
+        "/placement/palm/hand/capsules",
+        "/placement/point",
+        "/placement/info",
+    ):
+        assert entity in tables, f"{entity} missing; have {sorted(tables)}"
+    assert tables["/summary/reach"].column("TextLog:text")[0].as_py() == [reach.summary()]
+
+    # One placement per reachable point (fewer than 200 here), on timeline steps 0..n-1.
+    n = int(reach.reachable.sum())
+    assert 0 < n < 200
+    for entity in ("/placement/palm", "/placement/palm/hand/capsules", "/placement/point"):
+        assert sorted(tables[entity].column("point").to_pylist()) == list(range(n)), entity
+
+    # The approach points: all N, unreachable ones grey.
+    positions = np.array(tables["/points"].column("Points3D:positions")[0].as_py())
+    assert np.allclose(positions, samples.points, atol=1e-6)
+    colors = unpack_rgba(tables["/points"].column("Points3D:colors")[0].as_py())
+    grey = (colors[:, 0] == colors[:, 1]) & (colors[:, 1] == colors[:, 2])
+    assert np.array_equal(grey, ~reach.reachable)
+
+    # The heatmap mesh carries the blue scale of the vertex scores.
+    mesh = tables["/object/heatmap"]
+    assert len(mesh.column("Mesh3D:vertex_positions")[0].as_py()) == len(obj.mesh.vertices)
+    got = unpack_rgba(mesh.column("Mesh3D:vertex_colors")[0].as_py())[:, :3]
+    want = np.round(255 * color_scale(heatmap.vertex_score, BLUE_LOW, BLUE_HIGH)).astype(np.int64)
+    assert np.array_equal(got, want)
+    red = unpack_rgba(tables["/object/refined"].column("Mesh3D:vertex_colors")[0].as_py())
+    inside = heatmap.vertex_refined > 0
+    assert inside.any() and np.all(red[inside, 0] > red[inside, 2] + 60)
+    assert np.all(red[~inside, 0] == red[~inside, 2])
+
+
+def test_placement_geoms_match_mujoco(case: Case, tmp_path: Path) -> None:
+    """Palm pose and capsules read back from the file put each capsule where MuJoCo's kinematics does."""
+    obj, samples, hand, reach, heatmap = case
+    tables = read(record_heatmap(tmp_path / "h.rrd", obj, samples, reach, heatmap, hand))
+    order = placement_order(reach)
+    assert np.all(np.diff(reach.score_normalised[order]) <= 0), "placements by descending score"
+    for k in (0, len(order) - 1):
+        i = int(order[k])
+        T = np.eye(4)
+        (T[:3, 3],) = row_at(tables["/placement/palm"], "Transform3D:translation", k)
+        (mat,) = row_at(tables["/placement/palm"], "Transform3D:mat3x3", k)
+        T[:3, :3] = np.reshape(mat, (3, 3)).T
+        assert np.allclose(T, reach.T_object_palm[i], atol=1e-5), "palm pose (rerun mat3x3 is column-major)"
+        caps = tables["/placement/palm/hand/capsules"]
+        starts = np.array(row_at(caps, "Capsules3D:translations", k))
+        quats = np.array(row_at(caps, "Capsules3D:quaternions", k))
+        lengths = np.array(row_at(caps, "Capsules3D:lengths", k))
+        names = row_at(caps, "Capsules3D:labels", k)
+        truth = {g.name: g for g in posed_hand_geoms(hand, hand_joint_values(hand, reach, i), reach.T_object_palm[i])}
+        for start, quat, length, name in zip(starts, quats, lengths, names, strict=True):
+            R = quat_xyzw_to_matrix(quat)
+            center = T[:3, :3] @ (start + R[:, 2] * length / 2) + T[:3, 3]
+            axis = T[:3, :3] @ R[:, 2]
+            g = truth[name]
+            assert np.allclose(center, g.T[:3, 3], atol=1e-5), name
+            assert np.allclose(axis, g.T[:3, 2], atol=1e-5), name
+            assert length == pytest.approx(2 * g.size[1], abs=1e-6)
+
+
+def test_placements_are_limited_and_recordings_are_separate(
+    scan: tuple[ObjectModel, ApproachSamples], tmp_path: Path
+) -> None:
+    obj, samples = scan
+    hand = HandModel.load(compose(["+hand=barrett"])["hand"]["metadata"])
+    reach, heatmap = synthetic_results(obj, hand, samples, reachable_fraction=0.9, seed=3)
+    assert reach.reachable.sum() > 200
+    a = record_heatmap(tmp_path / "a.rrd", obj, samples, reach, heatmap, hand)
+    b = record_heatmap(tmp_path / "b.rrd", obj, samples, reach, heatmap, hand, max_placements=7)
+    ta, tb = read(a), read(b)
+    assert sorted(ta["/placement/palm"].column("point").to_pylist()) == list(range(200))
+    assert sorted(tb["/placement/palm"].column("point").to_pylist()) == list(range(7))
+    assert "/placement/palm/hand/cylinders" in ta and "/placement/palm/hand/boxes" in ta  # Barrett's palm
+    assert RrdReader(a).recordings()[0].recording_id != RrdReader(b).recordings()[0].recording_id
+
+
+def test_mismatched_inputs_are_rejected(case: Case, tmp_path: Path) -> None:
+    obj, samples, hand, reach, heatmap = case
+    bad = dataclasses.replace(heatmap, point_score=heatmap.point_score[:-1])
+    with pytest.raises(ValueError, match="point_score"):
+        record_heatmap(tmp_path / "x.rrd", obj, samples, reach, bad, hand)
+    assert not (tmp_path / "x.rrd").exists()
