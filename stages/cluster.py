@@ -58,7 +58,8 @@ class ClusterParams:
         )
         if p.min_samples > p.min_cluster_size:
             raise ConfigError(
-                f"cluster.min_samples = {p.min_samples}: expected at most cluster.min_cluster_size = {p.min_cluster_size}"
+                f"cluster.min_samples = {p.min_samples}: expected at most "
+                f"cluster.min_cluster_size = {p.min_cluster_size}"
             )
         return p
 

@@ -229,7 +229,10 @@ class IKResult:
 
 
 def roll_about_approach(chain: FingerChain, phi: torch.Tensor) -> torch.Tensor:
-    """Palm-frame transforms G (..., 4, 4) turning the palm by ``phi`` about its approach axis through its contact point."""
+    """Palm-frame transforms G (..., 4, 4) turning the palm by ``phi`` about its approach axis.
+
+    The axis passes through the palm's contact point, which therefore stays put.
+    """
     hand = chain.hand
     a, c = hand.palm_approach, hand.palm_point
     K = torch.zeros(3, 3, dtype=a.dtype, device=a.device)
@@ -413,7 +416,8 @@ def run(
         code = torch.where(pos_ok, ORIENTATION, code)
         code = torch.where(cand, PENETRATION, code)
         code = torch.where(cand & free, REACHABLE, code)
-        outcome[sl], dofs[sl], pos_err[sl], ang_err[sl], depth[sl] = code, res.dofs, res.position_error, res.angle_error, pen
+        outcome[sl], dofs[sl], depth[sl] = code, res.dofs, pen
+        pos_err[sl], ang_err[sl] = res.position_error, res.angle_error
         ok = code == REACHABLE
         if bool(ok.any()):
             _, _, J_pos, _ = chain.pad(res.dofs[ok])

@@ -87,7 +87,7 @@ def test_reachable_points_recheck_with_plain_forward_kinematics(remote_case) -> 
         assert float(palm.normal[0].numpy() @ samples.normals[i]) == pytest.approx(-1.0)
     # Unreachable points score zero; normalised scores are in [0, 1] with the p99 point at 1.
     assert np.all(out.score[~out.reachable] == 0)
-    assert 0 <= out.score_normalised.min() and out.score_normalised.max() == pytest.approx(1.0)
+    assert out.score_normalised.min() >= 0 and out.score_normalised.max() == pytest.approx(1.0)
     assert out.vertex_score.shape == (len(obj.mesh.vertices),)
 
 
