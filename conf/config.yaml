@@ -10,6 +10,10 @@ seed: 0
 device: cpu                 # torch device of the batched stages: cpu or cuda
 functional_finger: null     # null: the object's role (index, thumb) mapped by the hand; or a finger name
 
+outputs:                    # written into the run folder
+  figures: true             # PNG heatmap figure (MuJoCo offscreen, MUJOCO_GL=egl)
+  recording: true           # rerun .rrd recording
+
 store:
   path: outputs/store       # Icechunk repository (relative to the working directory)
   branch: main

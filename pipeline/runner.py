@@ -228,9 +228,45 @@ def run_pipeline(
     for line in summary_lines(result, obj, hand):
         log(line)
     if run_dir is not None:
+        for line in write_views(cfg.get("outputs") or {}, run_dir, obj, hand, artifacts):
+            log(line)
+    if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "summary.md").write_text("\n".join(summary_markdown(result, obj, hand)) + "\n")
     return result
+
+
+def write_views(
+    outputs: Mapping[str, Any], run_dir: Path, obj: ObjectModel, hand: HandModel | None, artifacts: Mapping[str, Any]
+) -> list[str]:
+    """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result, in the run folder.
+
+    Results are committed before this runs, so a failure here (e.g. no EGL) is reported and loses nothing.
+    """
+    if "cluster" not in artifacts or hand is None:
+        return []
+    lines = []
+    run_dir.mkdir(parents=True, exist_ok=True)
+    stem = f"heatmap_{obj.name}_{hand.name}"
+    if outputs.get("figures", True):
+        from pipeline.figures import render_heatmap
+
+        try:
+            path = render_heatmap(
+                obj, artifacts["cluster"], run_dir / f"{stem}.png",
+                samples=artifacts["sample"], reach=artifacts["reach"], hand=hand,
+            )
+            lines.append(f"figure {path}")
+        except Exception as exc:  # rendering needs EGL; the results are already stored
+            lines.append(f"warning: heatmap figure not rendered: {type(exc).__name__}: {exc}")
+    if outputs.get("recording", True):
+        from pipeline.recording import record_heatmap
+
+        path = record_heatmap(
+            run_dir / f"{stem}.rrd", obj, artifacts["sample"], artifacts["reach"], artifacts["cluster"], hand
+        )
+        lines.append(f"recording {path} (open with: rerun {path})")
+    return lines
 
 
 def summary_lines(result: RunResult, obj: ObjectModel, hand: HandModel | None) -> list[str]:
