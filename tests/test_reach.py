@@ -130,3 +130,20 @@ def test_bad_reach_params() -> None:
     for key, value in [("trials", 0), ("position_tolerance", 0.0), ("angle_tolerance_deg", -5.0), ("iterations", "x")]:
         with pytest.raises(ConfigError, match=f"reach.{key}"):
             reach.ReachParams.from_config({**base, key: value})
+
+
+def test_remote_region_lies_on_the_back_and_sides_below_the_button(tmp_path) -> None:
+    """Sanity on a real shape: the thumb presses the button, so the palm holds the body from below/aside."""
+    from pipeline.runner import run_pipeline
+
+    cfg = compose(["+object=remote_slim", "+hand=shadow", "stages=[sample,reach,cluster]", f"store.path={tmp_path / 'store'}"])
+    result = run_pipeline(cfg, show_progress=False, log=lambda line: None)
+    samples, heatmap = result.artifacts["sample"], result.artifacts["cluster"]
+    obj = load_object(cfg["object"])
+    region = heatmap.region
+    assert region.sum() >= 5
+    pts, normals = samples.points[region], samples.normals[region]
+    # Below the button's top, mostly facing down or sideways (not the top face), and behind the button.
+    assert np.all(pts[:, 2] < obj.functional_point[2])
+    assert normals[:, 2].mean() < 0.3 and np.mean(normals[:, 2] > 0.9) < 0.2
+    assert pts[:, 0].mean() < obj.functional_point[0]
