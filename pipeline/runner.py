@@ -155,11 +155,7 @@ def run_pipeline(
     if hand is None and any(STAGES[s].reads_hand for s in stages):
         raise ConfigError(f"no hand given: add +hand=<name>, one of {available_options('hand')}")
 
-    def hand_loader() -> HandModel:
-        assert hand is not None
-        return hand
-
-    ctx0 = StageContext(cfg=cfg, obj=obj, hand_loader=hand_loader, progress=lambda fraction, what: None)
+    ctx0 = StageContext(cfg=cfg, obj=obj, hand=hand, progress=lambda fraction, what: None)
     for name in stages:
         STAGES[name].preflight(ctx0)
 
@@ -193,7 +189,7 @@ def run_pipeline(
                 bar.set_description(f"{name}: {what}")
                 bar.update(max(0, round(100 * fraction) - bar.n))
 
-            ctx = StageContext(cfg=cfg, obj=obj, hand_loader=hand_loader, progress=progress)
+            ctx = StageContext(cfg=cfg, obj=obj, hand=hand, progress=progress)
             try:
                 artifact = spec.compute(ctx, {i: artifacts[i] for i in spec.inputs})
             finally:

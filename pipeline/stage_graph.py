@@ -25,16 +25,19 @@ ORDER = ("sample", "reach", "cluster", "plan", "simulate", "execute")
 
 @dataclass
 class StageContext:
-    """What a stage adapter may use: the plain config, the object and (lazily) the hand."""
+    """What a stage adapter may use: the plain config, the object, the hand and a progress callback.
+
+    ``hand`` is None only when no requested stage reads the hand (the runner checks).
+    """
 
     cfg: Mapping[str, Any]
     obj: ObjectModel
-    hand_loader: Callable[[], HandModel]
+    hand: HandModel | None
     progress: Callable[[float, str], None]
 
-    @property
-    def hand(self) -> HandModel:
-        return self.hand_loader()
+    def require_hand(self) -> HandModel:
+        assert self.hand is not None, "the runner loads the hand for every stage that reads it"
+        return self.hand
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,8 @@ class StageSpec:
         reads_hand: whether the hand's assets enter the key.
         inputs: upstream stages whose artifacts the stage consumes.
         compute: adapter ``(ctx, inputs) -> artifact``.
-        validate: checks the stage's config before anything runs (raises ConfigError).
+        validate: checks the stage's config before anything runs (raises ConfigError; the
+            return value is ignored).
         preflight: checks that need the object and hand (e.g. the functional finger), run
             for every requested stage before any stage computes, so bad input writes nothing.
     """
@@ -63,8 +67,8 @@ class StageSpec:
     reads_hand: bool
     inputs: tuple[str, ...]
     compute: Callable[[StageContext, Mapping[str, Any]], Any]
-    validate: Callable[[Mapping[str, Any]], None]
-    preflight: Callable[[StageContext], None] = lambda ctx: None
+    validate: Callable[[Mapping[str, Any]], object]
+    preflight: Callable[[StageContext], object] = lambda ctx: None
 
 
 def _validate_sample(cfg: Mapping[str, Any]) -> None:
@@ -81,14 +85,13 @@ def _sample(ctx: StageContext, inputs: Mapping[str, Any]) -> ApproachSamples:
 
 def functional_finger(ctx: StageContext) -> str:
     """The run's functional finger: the ``functional_finger`` override or the object's role, mapped by the hand."""
-    return reach.resolve_functional_finger(ctx.hand, ctx.obj, ctx.cfg.get("functional_finger"))
+    return reach.resolve_functional_finger(ctx.require_hand(), ctx.obj, ctx.cfg.get("functional_finger"))
 
 
 def _reach(ctx: StageContext, inputs: Mapping[str, Any]) -> ReachMap:
     params = reach.ReachParams.from_config(ctx.cfg["reach"])
-    return reach.run(
-        params, inputs["sample"], ctx.obj, ctx.hand, functional_finger(ctx), int(ctx.cfg["seed"]), ctx.progress
-    )
+    finger = functional_finger(ctx)
+    return reach.run(params, inputs["sample"], ctx.obj, ctx.require_hand(), finger, int(ctx.cfg["seed"]), ctx.progress)
 
 
 def _cluster(ctx: StageContext, inputs: Mapping[str, Any]) -> Heatmap:
@@ -115,8 +118,8 @@ STAGES: dict[str, StageSpec] = {
         reads_hand=True,
         inputs=("sample",),
         compute=_reach,
-        validate=lambda cfg: reach.ReachParams.from_config(cfg["reach"]) and None,
-        preflight=lambda ctx: functional_finger(ctx) and None,
+        validate=lambda cfg: reach.ReachParams.from_config(cfg["reach"]),
+        preflight=functional_finger,
     ),
     "cluster": StageSpec(
         name="cluster",
@@ -126,6 +129,6 @@ STAGES: dict[str, StageSpec] = {
         reads_hand=False,
         inputs=("reach", "sample"),
         compute=_cluster,
-        validate=lambda cfg: cluster.ClusterParams.from_config(cfg["cluster"]) and None,
+        validate=lambda cfg: cluster.ClusterParams.from_config(cfg["cluster"]),
     ),
 }

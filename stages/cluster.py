@@ -39,7 +39,8 @@ class ClusterParams:
         min_cluster_size: HDBSCAN's smallest cluster, points.
         min_samples: HDBSCAN's neighbourhood size for core points.
         selection_epsilon: HDBSCAN's cluster_selection_epsilon, metres (0: off).
-        neighbours: approach points averaged per mesh vertex.
+        neighbours: approach points averaged per mesh vertex for the refined heatmap (the
+            full one is the reach stage's own interpolation).
     """
 
     min_cluster_size: int = 5
@@ -122,7 +123,7 @@ def run(params: ClusterParams, reach: ReachMap, samples: ApproachSamples, obj: O
         point_refined=refined,
         labels=labels,
         region=region,
-        vertex_score=interpolate_to_vertices(vertices, samples.points, scores, params.neighbours),
+        vertex_score=reach.vertex_score.copy(),
         vertex_refined=interpolate_to_vertices(vertices, samples.points, refined, params.neighbours),
         selected=selected,
         cluster_sizes=sizes,

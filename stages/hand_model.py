@@ -147,6 +147,7 @@ class HandModel:
             basis = basis / norms[:, None]
             origin = dof_vector(meta.eigen_origin or {}, "eigengrasps.origin")
         self.eigen_basis, self.eigen_origin = t(basis), t(origin)
+        self._eigen_pinv = torch.linalg.pinv(self.eigen_basis)
 
         # Palm and fingers.
         self.palm_body = body_index.get(meta.palm.body, -1)
@@ -242,7 +243,7 @@ class HandModel:
 
     def eigen_from_dofs(self, a: torch.Tensor) -> torch.Tensor:
         """Amplitudes (..., n_eigen) whose unclamped image is the projection of ``a`` on the basis."""
-        return (a.to(self.dtype) - self.eigen_origin) @ torch.linalg.pinv(self.eigen_basis)
+        return (a.to(self.dtype) - self.eigen_origin) @ self._eigen_pinv
 
     def clamp_joints(self, q: torch.Tensor) -> torch.Tensor:
         """``q`` (..., n_joints) clamped to the joint limits."""

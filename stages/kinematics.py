@@ -164,43 +164,57 @@ class KinematicTree:
         """
         q = q.to(dtype=self.dtype, device=self.device) - self.qpos0
         batch = q.shape[:-1]
-        eye = torch.eye(3, dtype=self.dtype, device=self.device)
-        if T_world_root is None:
-            R0 = eye.expand(*batch, 3, 3)
-            p0 = torch.zeros(*batch, 3, dtype=self.dtype, device=self.device)
-        else:
-            T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
-            R0 = T_world_root[..., :3, :3].expand(*batch, 3, 3)
-            p0 = T_world_root[..., :3, 3].expand(*batch, 3)
+        R0, p0 = self._root_frame(batch, T_world_root)
         Rs: list[torch.Tensor] = [R0]
         ps: list[torch.Tensor] = [p0]
-        axes: list[torch.Tensor | None] = [None] * self.n_joints
-        anchors: list[torch.Tensor | None] = [None] * self.n_joints
+        joints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         for b in range(1, self.n_bodies):
-            Rp, pp = Rs[self.parent[b]], ps[self.parent[b]]
-            R = Rp @ self.R_parent_body[b]
-            p = pp + (Rp @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
-            for j in self.body_joints[b]:
-                axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
-                anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
-                axes[j], anchors[j] = axis_w, anchor_w
-                if self.is_hinge[j]:
-                    # Rotation about a world axis through the anchor.
-                    Rj = axis_angle_matrix(self.joint_axis[j], q[..., j])
-                    R_new = R @ Rj
-                    p = anchor_w - (R_new @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
-                    R = R_new
-                else:
-                    p = p + axis_w * q[..., j : j + 1]
+            R, p = self._advance(Rs[self.parent[b]], ps[self.parent[b]], b, q, joints)
             Rs.append(R)
             ps.append(p)
         if self.n_joints:
-            joint_axes = torch.stack(axes, dim=-2)  # type: ignore[arg-type]
-            joint_anchors = torch.stack(anchors, dim=-2)  # type: ignore[arg-type]
+            joint_axes = torch.stack([joints[j][0] for j in range(self.n_joints)], dim=-2)
+            joint_anchors = torch.stack([joints[j][1] for j in range(self.n_joints)], dim=-2)
         else:
             joint_axes = torch.zeros(*batch, 0, 3, dtype=self.dtype, device=self.device)
             joint_anchors = joint_axes
         return BodyPoses(torch.stack(Rs, dim=-3), torch.stack(ps, dim=-2), joint_axes, joint_anchors)
+
+    def _root_frame(
+        self, batch: torch.Size, T_world_root: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rotation (..., 3, 3) and origin (..., 3) of the model's world frame."""
+        if T_world_root is None:
+            R = torch.eye(3, dtype=self.dtype, device=self.device).expand(*batch, 3, 3)
+            return R, torch.zeros(*batch, 3, dtype=self.dtype, device=self.device)
+        T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
+        return T_world_root[..., :3, :3].expand(*batch, 3, 3), T_world_root[..., :3, 3].expand(*batch, 3)
+
+    def _advance(
+        self,
+        R: torch.Tensor,
+        p: torch.Tensor,
+        b: int,
+        q: torch.Tensor,
+        joints: dict[int, tuple[torch.Tensor, torch.Tensor]],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose of body ``b`` from its parent's pose (R, p): fixed offset, then its joints in order.
+
+        ``q`` is measured from qpos0; each joint's world axis and anchor go into ``joints``.
+        """
+        p = p + (R @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
+        R = R @ self.R_parent_body[b]
+        for j in self.body_joints[b]:
+            axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
+            anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+            joints[j] = (axis_w, anchor_w)
+            if self.is_hinge[j]:
+                # Rotation about the joint axis through the anchor.
+                R = R @ axis_angle_matrix(self.joint_axis[j], q[..., j])
+                p = anchor_w - (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+            else:
+                p = p + axis_w * q[..., j : j + 1]
+        return R, p
 
     def ancestors(self, body: int) -> list[int]:
         """Bodies from the tree's root down to ``body`` (world body 0 excluded)."""
@@ -226,26 +240,10 @@ class KinematicTree:
             the world axis and anchor, (..., 3) each, keyed by joint index.
         """
         q = q.to(dtype=self.dtype, device=self.device) - self.qpos0
-        batch = q.shape[:-1]
-        if T_world_root is None:
-            R = torch.eye(3, dtype=self.dtype, device=self.device).expand(*batch, 3, 3)
-            p = torch.zeros(*batch, 3, dtype=self.dtype, device=self.device)
-        else:
-            T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
-            R, p = T_world_root[..., :3, :3].expand(*batch, 3, 3), T_world_root[..., :3, 3].expand(*batch, 3)
+        R, p = self._root_frame(q.shape[:-1], T_world_root)
         joints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         for b in self.ancestors(body):
-            p = p + (R @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
-            R = R @ self.R_parent_body[b]
-            for j in self.body_joints[b]:
-                axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
-                anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
-                joints[j] = (axis_w, anchor_w)
-                if self.is_hinge[j]:
-                    R = R @ axis_angle_matrix(self.joint_axis[j], q[..., j])
-                    p = anchor_w - (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
-                else:
-                    p = p + axis_w * q[..., j : j + 1]
+            R, p = self._advance(R, p, b, q, joints)
         return R, p, joints
 
     def point_jacobian(

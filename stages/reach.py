@@ -33,6 +33,7 @@ the mesh vertices by inverse-distance weighting of the nearest approach points.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -271,7 +272,7 @@ def solve_pad_ik(
     axis, c = chain.hand.palm_approach, chain.hand.palm_point
 
     def rolled(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        G_inv = torch.linalg.inv(roll_about_approach(chain, phi))
+        G_inv = roll_about_approach(chain, -phi)  # the inverse of turning by phi about the same axis
         tgt = (G_inv[:, :3, :3] @ target_palm.unsqueeze(-1)).squeeze(-1) + G_inv[:, :3, 3]
         return tgt, (G_inv[:, :3, :3] @ direction_palm.unsqueeze(-1)).squeeze(-1)
 
@@ -327,10 +328,11 @@ def solve_pad_ik(
         return 2.0 * (pos_ok & (r.angle_error <= angle_tol)) + pos_ok - r.position_error
 
     take = rank(last) >= rank(first)
-    pick = lambda x, y: torch.where(take.reshape(-1, *([1] * (x.dim() - 1))), x, y)  # noqa: E731
-    return IKResult(*(pick(x, y) for x, y in zip(
-        (last.dofs, last.roll, last.position_error, last.angle_error, last.at_limit),
-        (first.dofs, first.roll, first.position_error, first.angle_error, first.at_limit), strict=True)))
+    picked = {}
+    for field in dataclasses.fields(IKResult):
+        x, y = getattr(last, field.name), getattr(first, field.name)
+        picked[field.name] = torch.where(take.reshape(-1, *([1] * (x.dim() - 1))), x, y)
+    return IKResult(**picked)
 
 
 def penetration_depth(chain: FingerChain, a: torch.Tensor, T_object_palm: torch.Tensor, sdf: SDFGrid) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Shared helpers for the store, cache and pipeline tests.
+"""Shared helpers and fixtures for the tests (store, pipeline, figures and recordings).
 
 Nothing here is autouse: the helpers only run for tests that ask for them, so the
 other test modules are unaffected.
@@ -20,6 +20,19 @@ import trimesh
 from pipeline.config import compose
 from pipeline.runner import RunResult, run_pipeline
 from pipeline.store import ArtifactStore
+
+
+@pytest.fixture(scope="module")
+def scan() -> tuple[Any, Any]:
+    """The YCB power drill scan and 300 approach points on it (figure and recording tests)."""
+    from stages.object_model import load_object
+    from stages.sample import SampleParams
+    from stages.sample import run as run_sample
+
+    obj = load_object(compose(["+object=ycb_drill"])["object"])
+    samples = run_sample(SampleParams(points=300, surface_samples=3000, sdf_spacing=0.01), obj, seed=0)
+    return obj, samples
+
 
 #: Small sample settings: a run of the sample stage takes about a second.
 SMALL = ("sample.points=50", "sample.surface_samples=2000", "sample.sdf_spacing=0.006")

@@ -1,6 +1,6 @@
 """Offscreen heatmap figures (pipeline/figures.py) on a real scan and both hands, with stand-in results.
 
-The reach and cluster stages are not needed: :func:`pipeline.figures.synthetic_results`
+The reach and cluster stages are not needed: :func:`synthetic.synthetic_results` (tests/synthetic.py)
 builds plausible ReachMap/Heatmap instances for the object's approach points.
 """
 
@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 from PIL import Image
+from synthetic import synthetic_results
 
 from pipeline import figures
 from pipeline.config import compose
@@ -26,24 +27,13 @@ from pipeline.figures import (
     heatmap_face_groups,
     posed_hand_geoms,
     render_heatmap,
-    synthetic_results,
 )
 from stages.artifacts import ApproachSamples, Heatmap, ReachMap
 from stages.hand_model import HandModel
-from stages.object_model import ObjectModel, load_object
-from stages.sample import SampleParams
-from stages.sample import run as run_sample
+from stages.object_model import ObjectModel
 
 #: Rows above this fraction of the height hold the title and legend; below are the views.
 LEGEND_FRACTION = 0.15
-
-
-@pytest.fixture(scope="module")
-def scan() -> tuple[ObjectModel, ApproachSamples]:
-    """The YCB power drill scan and 300 approach points on it."""
-    obj = load_object(compose(["+object=ycb_drill"])["object"])
-    samples = run_sample(SampleParams(points=300, surface_samples=3000, sdf_spacing=0.01), obj, seed=0)
-    return obj, samples
 
 
 @pytest.fixture(scope="module", params=["shadow", "barrett"])

@@ -11,24 +11,16 @@ import numpy as np
 import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
+from synthetic import synthetic_results
 
 from pipeline.config import compose
-from pipeline.figures import BLUE_HIGH, BLUE_LOW, color_scale, hand_joint_values, posed_hand_geoms, synthetic_results
+from pipeline.figures import BLUE_HIGH, BLUE_LOW, color_scale, hand_joint_values, posed_hand_geoms
 from pipeline.recording import placement_order, record_heatmap
 from stages.artifacts import ApproachSamples, Heatmap, ReachMap
 from stages.hand_model import HandModel
-from stages.object_model import ObjectModel, load_object
-from stages.sample import SampleParams
-from stages.sample import run as run_sample
+from stages.object_model import ObjectModel
 
 Case = tuple[ObjectModel, ApproachSamples, HandModel, ReachMap, Heatmap]
-
-
-@pytest.fixture(scope="module")
-def scan() -> tuple[ObjectModel, ApproachSamples]:
-    obj = load_object(compose(["+object=ycb_drill"])["object"])
-    samples = run_sample(SampleParams(points=300, surface_samples=3000, sdf_spacing=0.01), obj, seed=0)
-    return obj, samples
 
 
 @pytest.fixture(scope="module", params=["shadow", "barrett"])
