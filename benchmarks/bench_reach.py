@@ -47,7 +47,7 @@ def sequential_reference(
     t0 = time.perf_counter()
     for target, a in zip(targets, a0, strict=True):
         a = a.copy()
-        for _ in range(params.iterations + params.roll_iterations):
+        for _ in range(params.iterations):
             q = q_rest.copy()
             q[chain.joints] = off + C @ a
             qp = np.zeros(model.nq)

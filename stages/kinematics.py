@@ -123,6 +123,16 @@ class KinematicTree:
         self.joint_pos = as_t(model.jnt_pos)
         self.joint_range = as_t(model.jnt_range)
         self.joint_limited = torch.as_tensor(model.jnt_limited.astype(bool), device=self.device)
+        # Rodrigues terms of every joint axis, so a joint rotation is I + sin K + (1 - cos) K^2.
+        K = torch.zeros(model.njnt, 3, 3, dtype=dtype, device=self.device)
+        ax = self.joint_axis
+        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -ax[:, 2], ax[:, 1], -ax[:, 0]
+        K = K - K.transpose(-1, -2)
+        self._K, self._K2 = K, K @ K
+        self._eye = torch.eye(3, dtype=dtype, device=self.device)
+        self._has_offset = [bool(np.any(model.body_pos[b] != 0)) for b in range(model.nbody)]
+        self._has_rotation = [bool(np.any(model.body_quat[b] != (1, 0, 0, 0))) for b in range(model.nbody)]
+        self._has_anchor = [bool(np.any(model.jnt_pos[j] != 0)) for j in range(model.njnt)]
         # MuJoCo measures joint motion from the reference configuration qpos0 (`ref`).
         self.qpos0 = as_t(model.qpos0)
         # Ancestor mask: joint j moves body b (b is j's body or a descendant of it).
@@ -202,16 +212,20 @@ class KinematicTree:
 
         ``q`` is measured from qpos0; each joint's world axis and anchor go into ``joints``.
         """
-        p = p + (R @ self.p_parent_body[b].unsqueeze(-1)).squeeze(-1)
-        R = R @ self.R_parent_body[b]
+        # Zero offsets and identity rotations (most bodies and joint anchors) skip their products.
+        if self._has_offset[b]:
+            p = p + R @ self.p_parent_body[b]
+        if self._has_rotation[b]:
+            R = R @ self.R_parent_body[b]
         for j in self.body_joints[b]:
-            axis_w = (R @ self.joint_axis[j].unsqueeze(-1)).squeeze(-1)
-            anchor_w = p + (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+            axis_w = R @ self.joint_axis[j]
+            anchor_w = p + R @ self.joint_pos[j] if self._has_anchor[j] else p
             joints[j] = (axis_w, anchor_w)
             if self.is_hinge[j]:
                 # Rotation about the joint axis through the anchor.
-                R = R @ axis_angle_matrix(self.joint_axis[j], q[..., j])
-                p = anchor_w - (R @ self.joint_pos[j].unsqueeze(-1)).squeeze(-1)
+                angle = q[..., j, None, None]
+                R = R @ (self._eye + torch.sin(angle) * self._K[j] + (1 - torch.cos(angle)) * self._K2[j])
+                p = anchor_w - R @ self.joint_pos[j] if self._has_anchor[j] else anchor_w
             else:
                 p = p + axis_w * q[..., j : j + 1]
         return R, p

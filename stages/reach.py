@@ -15,9 +15,9 @@ applied), clamped to their limits after every step:
 
 a task-priority scheme: the pad position first, the pad normal in what is left.
 Besides the finger's DOF, the palm's roll about its approach axis is a variable:
-each trial starts from its sampled roll and the solver refines it (a 3-DOF
-finger then has one freedom left for the pad normal, the Barrett's 2-DOF
-finger enough to reach a point at all). A trial is
+trials whose pad ended within three position tolerances of the point at their
+sampled roll get a second phase that refines the roll too (a 3-DOF finger then
+has one freedom left for the pad normal); the better of the two solutions is kept. A trial is
 *reachable* when the pad is within the position tolerance of the meeting
 point, its normal within the angle tolerance of t, and no collision sphere of
 the palm or the functional finger penetrates the object (SDF grid) deeper than
@@ -52,6 +52,15 @@ from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
 
 NO_IK, JOINT_LIMITS, ORIENTATION, PENETRATION, REACHABLE = range(len(REACH_OUTCOMES))
+#: Trials whose pad ends within this many position tolerances of the point get the roll phase.
+ROLL_PHASE_RADIUS = 3.0
+
+
+def _scatter(base: torch.Tensor, mask: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``base`` with the rows selected by ``mask`` replaced by ``values``."""
+    out = base.clone()
+    out[mask] = values
+    return out
 
 
 @dataclass(frozen=True)
@@ -61,7 +70,8 @@ class ReachParams:
     Attributes:
         trials: palm rolls (IK restarts) per approach point (paper: 5).
         iterations: damped least-squares iterations at the sampled palm roll.
-        roll_iterations: further iterations that also refine the palm roll.
+        roll_iterations: further iterations that also refine the palm roll, for trials that
+            ended near the point.
         position_tolerance: pad to meeting point, metres.
         angle_tolerance_deg: pad normal to t, degrees.
         penetration_tolerance: allowed collision-sphere depth, metres.
@@ -308,7 +318,9 @@ def solve_pad_ik(
         P = J_pos.transpose(-1, -2) @ torch.linalg.inv(J_pos @ J_pos.transpose(-1, -2) + lam2 * eye3)
         step = (P @ e_pos.unsqueeze(-1)).squeeze(-1)
         # Secondary task in the position task's null space: turn the pad normal toward t.
-        if params.orientation_weight > 0:
+        # At the sampled roll a finger of 3 or fewer DOF has no null space left: skip the
+        # secondary task there (the roll phase keeps it, where it trades a little position).
+        if params.orientation_weight > 0 and (roll_now or J_pos.shape[-1] > 3):
             N = (eye_v if roll_now else eye_v[:-1, :-1] if refine_roll else eye_v) - P @ J_pos
             JrN = J_rot @ N
             rest = e_rot - (J_rot @ step.unsqueeze(-1)).squeeze(-1)
@@ -402,7 +414,18 @@ def run(
     for start in range(0, N * K, params.batch_size):
         sl = slice(start, min(start + params.batch_size, N * K))
         report(start / (N * K), "IK")
-        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], params)
+        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], params, refine_roll=False)
+        # The roll phase only for trials already near the point: it refines, it does not search.
+        near = res.position_error <= ROLL_PHASE_RADIUS * params.position_tolerance
+        if params.roll_iterations and bool(near.any()):
+            fine = solve_pad_ik(
+                chain, target[sl][near], direction[sl][near], res.dofs[near],
+                dataclasses.replace(params, iterations=0), refine_roll=True,
+            )
+            res = IKResult(**{
+                f.name: _scatter(getattr(res, f.name), near, getattr(fine, f.name))
+                for f in dataclasses.fields(IKResult)
+            })
         G = roll_about_approach(chain, res.roll)
         T[sl] = T[sl] @ G
         direction[sl] = (G[:, :3, :3].transpose(-1, -2) @ direction[sl].unsqueeze(-1)).squeeze(-1)

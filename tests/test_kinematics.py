@@ -150,3 +150,48 @@ def test_any_leading_batch_shape_and_world_pose(hand: HandModel) -> None:
     # Batched results equal one-at-a-time results.
     single = hand.spheres(q[1, 2])
     torch.testing.assert_close(hand.spheres(q)[1, 2], single)
+
+
+GENERAL_MJCF = """
+<mujoco>
+  <worldbody>
+    <body name="base" pos="0.01 -0.02 0.03" quat="0.9 0.1 -0.2 0.3">
+      <body name="a" pos="0.02 0 0.05" quat="0.8 0.3 0.1 0">
+        <joint name="ja" type="hinge" pos="0.005 -0.003 0.01" axis="0.3 1 0.2" range="-1 1" ref="0.2"/>
+        <geom type="capsule" size="0.01" fromto="0 0 0 0 0 0.04"/>
+        <body name="b" pos="0 0.01 0.04">
+          <joint name="jb" type="slide" axis="0 0.6 0.8" range="-0.02 0.02"/>
+          <joint name="jc" type="hinge" pos="0 0 0.01" axis="1 0 0" range="-1 1"/>
+          <geom type="sphere" size="0.01"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_general_mjcf_offsets_anchors_slides_and_refs_match_mujoco() -> None:
+    """Rotated bodies, off-origin joint anchors, a slide joint, a ref angle and two joints on one body."""
+    from stages.kinematics import KinematicTree
+
+    m = mujoco.MjModel.from_xml_string(GENERAL_MJCF)
+    d = mujoco.MjData(m)
+    tree = KinematicTree(m)
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q = rng.uniform(m.jnt_range[:, 0], m.jnt_range[:, 1])
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        poses = tree.forward(torch.tensor(q))
+        np.testing.assert_allclose(poses.p.numpy(), d.xpos, atol=1e-12)
+        np.testing.assert_allclose(poses.R.numpy(), d.xmat.reshape(-1, 3, 3), atol=1e-12)
+        R, p, _ = tree.forward_body(torch.tensor(q), m.nbody - 1)
+        np.testing.assert_allclose(p.numpy(), d.xpos[-1], atol=1e-12)
+        np.testing.assert_allclose(R.numpy(), d.xmat[-1].reshape(3, 3), atol=1e-12)
+        point = d.xpos[-1] + d.xmat[-1].reshape(3, 3) @ np.array([0.0, 0.01, 0.0])
+        jacp = np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, jacp, None, point, m.nbody - 1)
+        J = tree.point_jacobian(poses, m.nbody - 1, torch.tensor(point))
+        np.testing.assert_allclose(J.numpy(), jacp, atol=1e-12)
