@@ -31,8 +31,9 @@ reach:                      # functional reachability IK (stages/reach.py)
   roll_iterations: 15       # further iterations that also refine the roll
   position_tolerance: 0.003 # pad to functional point, m
   angle_tolerance_deg: 25.0 # pad normal to the function direction, degrees
+  meeting_radius: 0.01      # the meeting point may slide this far over the functional part, m (0: the point)
   penetration_tolerance: 0.002  # allowed palm/finger collision-sphere depth, m
-  orientation_weight: 0.01  # secondary pad-normal task weight, m/rad
+  orientation_weight: 0.001 # secondary pad-normal task weight, m/rad
   damping: 0.003            # damping of the position step, m
   max_step: 0.3             # largest DOF change per iteration, rad
   batch_size: 65536         # trials per tensor batch

@@ -57,7 +57,7 @@ class ApproachSamples:
 
 
 #: Outcome codes of a reach trial, from worst to best; a point's code is its best trial's.
-REACH_OUTCOMES: tuple[str, ...] = ("no_ik", "joint_limits", "orientation", "penetration", "reachable")
+REACH_OUTCOMES: tuple[str, ...] = ("no_ik", "joint_limits", "orientation", "off_part", "penetration", "reachable")
 
 
 @dataclass(frozen=True)
@@ -83,13 +83,15 @@ class ReachMap:
         angle_error: (N,) radians, pad normal to t, best trial.
         penetration: (N,) metres, deepest collision-sphere penetration of palm and finger, best trial
             (NaN where the pad never met the part, so no collision check ran).
+        pad_offset: (N,) metres along the pad's axis where it touches, best trial.
+        meeting_point: (N, 3) metres, object frame: where the pad meets the functional part, best trial.
         finger: functional finger name; dof_names: its DOF (F); joint_names: its chain joints (C).
         trials: trials per point. p99: the normalising score. reachable_fraction: of the N points.
         object_name, hand_name: what it was computed for.
     """
 
     STAGE: ClassVar[str] = "reach"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     reachable: np.ndarray
     outcome: np.ndarray
@@ -103,6 +105,8 @@ class ReachMap:
     position_error: np.ndarray
     angle_error: np.ndarray
     penetration: np.ndarray
+    pad_offset: np.ndarray
+    meeting_point: np.ndarray
     finger: str
     dof_names: list[str]
     joint_names: list[str]

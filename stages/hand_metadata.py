@@ -33,11 +33,18 @@ class PalmSpec:
 
 @dataclass(frozen=True)
 class PadSpec:
-    """A fingertip pad: contact point and outward normal on the tip body."""
+    """A fingertip pad: contact point and outward normal on the tip body.
+
+    The pad is a segment ``point + s * axis``, ``s`` in ``span`` (metres), along the
+    palmar side of the tip link, with the same normal everywhere: a finger presses a
+    trigger with any part of it, not one point. ``span = (0, 0)`` is a point pad.
+    """
 
     body: str
     point: np.ndarray  # (3,) metres
     normal: np.ndarray  # (3,) unit
+    axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))  # (3,) unit, perpendicular to normal
+    span: tuple[float, float] = (0.0, 0.0)  # metres along axis, lo <= 0 <= hi
 
 
 @dataclass(frozen=True)
@@ -125,6 +132,26 @@ def _weights(path: Path, key: str, value: Any) -> dict[str, float]:
     return {str(k): _number(path, f"{key}.{k}", v) for k, v in _mapping(path, key, value).items()}
 
 
+def _pad(path: Path, key: str, raw: Mapping[str, Any]) -> PadSpec:
+    normal = _vector(path, f"{key}.normal", raw.get("normal"), True)
+    span_raw = raw.get("span", [0.0, 0.0])
+    if not isinstance(span_raw, list | tuple) or len(span_raw) != 2:
+        raise _fail(path, f"{key}.span", f"{span_raw!r}: expected [lo, hi] in metres with lo <= 0 <= hi")
+    lo, hi = (_number(path, f"{key}.span", v) for v in span_raw)
+    if not lo <= 0.0 <= hi:
+        raise _fail(path, f"{key}.span", f"{list(span_raw)!r}: expected [lo, hi] in metres with lo <= 0 <= hi")
+    axis = _vector(path, f"{key}.axis", raw.get("axis", [0.0, 0.0, 1.0]), True)
+    if hi > lo and abs(float(axis @ normal)) > 1e-6:
+        raise _fail(path, f"{key}.axis", f"{raw.get('axis')!r} is not perpendicular to the pad normal")
+    return PadSpec(
+        body=str(raw.get("body", "")),
+        point=_vector(path, f"{key}.point", raw.get("point")),
+        normal=normal,
+        axis=axis,
+        span=(lo, hi),
+    )
+
+
 def load_hand_metadata(path: str | Path) -> HandMetadata:
     """Read and validate a hand's grasp metadata YAML.
 
@@ -165,13 +192,7 @@ def load_hand_metadata(path: str | Path) -> HandMetadata:
             raise _fail(path, f"fingers.{fname}.joints", "expected a non-empty list of joint names")
         pad_raw = _mapping(path, f"fingers.{fname}.pad", fraw.get("pad"))
         fingers[str(fname)] = FingerSpec(
-            name=str(fname),
-            joints=tuple(str(j) for j in joints),
-            pad=PadSpec(
-                body=str(pad_raw.get("body", "")),
-                point=_vector(path, f"fingers.{fname}.pad.point", pad_raw.get("point")),
-                normal=_vector(path, f"fingers.{fname}.pad.normal", pad_raw.get("normal"), True),
-            ),
+            name=str(fname), joints=tuple(str(j) for j in joints), pad=_pad(path, f"fingers.{fname}.pad", pad_raw)
         )
     if not fingers:
         raise _fail(path, "fingers", "expected at least one finger")

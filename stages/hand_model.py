@@ -56,6 +56,9 @@ class HandModel:
         q_lower, q_upper: joint limits (n_joints,).
         a_lower, a_upper: DOF limits (n_dof,) implied by the joint limits.
         coupling: (n_joints, n_dof); ``q = joint_offset + coupling @ a``.
+        pad_body, pad_point, pad_normal, pad_axis, pad_span: per finger (n_fingers,): the pad's
+            body, centre point, outward normal, segment axis (tip-body frame) and span (n_fingers, 2),
+            metres along the axis (the pad is ``point + s * axis``, s in span).
         eigen_origin: (n_dof,); eigen_basis: (n_eigen, n_dof), unit rows.
         contact_body/point/normal, contact_finger: virtual contacts (n_contacts,);
             contact_finger is the finger index or -1 for the palm and other links.
@@ -166,7 +169,7 @@ class HandModel:
 
         self.finger_names = list(meta.fingers)
         self.finger_joints: dict[str, list[int]] = {}
-        pad_body, pad_point, pad_normal = [], [], []
+        pad_body, pad_point, pad_normal, pad_axis, pad_span = [], [], [], [], []
         for name, spec in meta.fingers.items():
             joints = [tree.joint_index(j) for j in spec.joints]
             if spec.pad.body not in body_index:
@@ -182,8 +185,11 @@ class HandModel:
             pad_body.append(b)
             pad_point.append(spec.pad.point)
             pad_normal.append(spec.pad.normal)
+            pad_axis.append(spec.pad.axis)
+            pad_span.append(spec.pad.span)
         self.pad_body = torch.as_tensor(pad_body, dtype=torch.long, device=self.device)
         self.pad_point, self.pad_normal = t(pad_point), t(pad_normal)
+        self.pad_axis, self.pad_span = t(pad_axis), t(np.asarray(pad_span, dtype=np.float64).reshape(-1, 2))
 
         # Virtual contacts: derived ones plus every fingertip pad.
         derived = derive_contacts(self.mj_model, meta.contacts, body_index)

@@ -14,16 +14,23 @@ applied), clamped to their limits after every step:
     P = J_pos^T (J_pos J_pos^T + damping^2 I)^-1,  N = I - P J_pos,
 
 a task-priority scheme: the pad position first, the pad normal in what is left.
-Besides the finger's DOF, the palm's roll about its approach axis is a variable:
-trials whose pad ended within three position tolerances of the point at their
-sampled roll get a second phase that refines the roll too (a 3-DOF finger then
-has one freedom left for the pad normal); the better of the two solutions is kept. A trial is
-*reachable* when the pad is within the position tolerance of the meeting
-point, its normal within the angle tolerance of t, and no collision sphere of
-the palm or the functional finger penetrates the object (SDF grid) deeper than
-the penetration tolerance. Failed trials are classified (REACH_OUTCOMES) by
-how far they got: no IK solution, only with joints at a limit, wrong pad
-orientation, or penetration.
+Besides the finger's DOF the variables are where the pad touches (the pad is a
+segment along the palmar side of the tip link, ``pad.span`` in the hand's
+metadata: a finger pulls a trigger with any part of its distal pad) and where
+on the functional part it meets (a disc of ``reach.meeting_radius`` around the
+functional point, perpendicular to t; the meeting point must stay on the
+functional part's surface). Offsets in metres enter the steps scaled by
+OFFSET_SCALE so that they do not take the whole step from the joints. The
+palm's roll about its approach axis is a variable too: trials whose pad ended
+within three position tolerances of the point at their sampled roll get a
+second phase that refines the roll as well; the better of the two solutions is
+kept. A trial is *reachable* when the pad is within the position tolerance of
+the meeting point, its normal within the angle tolerance of t, the meeting
+point on the functional part, and no collision sphere of the palm or the
+functional finger penetrates the object (SDF grid) deeper than the penetration
+tolerance. Failed trials are classified (REACH_OUTCOMES) by how far they got:
+no IK solution, only with joints at a limit, wrong pad orientation, meeting
+point off the functional part, or penetration.
 
 Each reachable trial is scored by the weighted directional manipulability
 (:mod:`stages.manipulability`); a point keeps its best trial. Scores are
@@ -51,7 +58,10 @@ from stages.object_geometry import SDFGrid
 from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
 
-NO_IK, JOINT_LIMITS, ORIENTATION, PENETRATION, REACHABLE = range(len(REACH_OUTCOMES))
+NO_IK, JOINT_LIMITS, ORIENTATION, OFF_PART, PENETRATION, REACHABLE = range(len(REACH_OUTCOMES))
+#: Length (metres) that scales the pad and meeting offsets against the joint angles in the least-squares
+#: steps, about a finger link: unscaled, a 1 m/m column would take most of every step from the joints.
+OFFSET_SCALE = 0.05
 #: Trials whose pad ends within this many position tolerances of the point get the roll phase.
 ROLL_PHASE_RADIUS = 3.0
 
@@ -74,6 +84,8 @@ class ReachParams:
             ended near the point.
         position_tolerance: pad to meeting point, metres.
         angle_tolerance_deg: pad normal to t, degrees.
+        meeting_radius: the meeting point may move this far (metres) from the functional point in
+            the plane perpendicular to t, staying on the functional part; 0 pins it to the point.
         penetration_tolerance: allowed collision-sphere depth, metres.
         orientation_weight: weight of the secondary pad-normal task, m/rad (its damping is
             damping / weight); 0 ignores the normal while solving.
@@ -88,8 +100,9 @@ class ReachParams:
     roll_iterations: int = 15
     position_tolerance: float = 0.003
     angle_tolerance_deg: float = 25.0
+    meeting_radius: float = 0.01
     penetration_tolerance: float = 0.002
-    orientation_weight: float = 0.01
+    orientation_weight: float = 0.001
     damping: float = 0.003
     max_step: float = 0.3
     batch_size: int = 65536
@@ -105,6 +118,7 @@ class ReachParams:
             roll_iterations=get_int(cfg, "roll_iterations", "reach", minimum=0),
             position_tolerance=get_float(cfg, "position_tolerance", "reach", minimum=0.0, maximum=0.05, strict=True),
             angle_tolerance_deg=get_float(cfg, "angle_tolerance_deg", "reach", minimum=0.0, maximum=180.0, strict=True),
+            meeting_radius=get_float(cfg, "meeting_radius", "reach", minimum=0.0, maximum=0.05),
             penetration_tolerance=get_float(cfg, "penetration_tolerance", "reach", minimum=0.0, maximum=0.05),
             orientation_weight=get_float(cfg, "orientation_weight", "reach", minimum=0.0, maximum=1.0),
             damping=get_float(cfg, "damping", "reach", minimum=0.0, maximum=1.0),
@@ -150,6 +164,8 @@ class FingerChain:
         self.lower, self.upper = hand.a_lower[self.dofs], hand.a_upper[self.dofs]
         self.pad_body = int(hand.pad_body[f])
         self.pad_point, self.pad_normal = hand.pad_point[f], hand.pad_normal[f]
+        self.pad_axis = hand.pad_axis[f]
+        self.span_lo, self.span_hi = float(hand.pad_span[f, 0]), float(hand.pad_span[f, 1])
         # Joints off the chain stay at 0 clamped into their range.
         self.q_rest = hand.clamp_joints(torch.zeros(hand.n_joints, dtype=hand.dtype, device=hand.device))
         path = set(hand.tree.ancestors(self.pad_body)) | {hand.palm_body}
@@ -169,18 +185,39 @@ class FingerChain:
         q[..., self.joints] = self.offset + a @ self.coupling.T
         return q
 
-    def pad(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Pad point and normal (..., 3) in the palm frame, and DOF Jacobians (..., 3, F) of position and rotation."""
+    def pad(self, a: torch.Tensor, s: torch.Tensor | None = None) -> PadState:
+        """The pad's contact at offset ``s`` (..., metres along the pad axis; None: the centre), palm frame.
+
+        Jacobians are over the finger's DOF ``a`` (..., F).
+        """
         q = self.joint_values(a)
         R, p, axes = self.hand.tree.forward_body(q, self.pad_body)
-        pad = p + (R @ self.pad_point.unsqueeze(-1)).squeeze(-1)
+        local = self.pad_point if s is None else self.pad_point + s.unsqueeze(-1) * self.pad_axis
+        pad = p + (R @ local.unsqueeze(-1)).squeeze(-1)
         normal = (R @ self.pad_normal.unsqueeze(-1)).squeeze(-1)
         ax = torch.stack([axes[j][0] for j in self.joints], dim=-1)  # (..., 3, C)
         anchor = torch.stack([axes[j][1] for j in self.joints], dim=-1)
         hinge = torch.tensor([self.hand.tree.is_hinge[j] for j in self.joints], device=ax.device)
         lin = torch.where(hinge, torch.linalg.cross(ax, pad.unsqueeze(-1) - anchor, dim=-2), ax)
         rot = torch.where(hinge, ax, torch.zeros_like(ax))
-        return pad, normal, lin @ self.coupling, rot @ self.coupling
+        axis = (R @ self.pad_axis.unsqueeze(-1)).squeeze(-1)
+        return PadState(pad, normal, axis, lin @ self.coupling, rot @ self.coupling)
+
+
+@dataclass(frozen=True)
+class PadState:
+    """A pad contact in the palm frame (batch shape ...).
+
+    Attributes:
+        position: (..., 3) metres. normal: (..., 3) outward unit normal. axis: (..., 3) the pad segment's axis.
+        J_pos, J_rot: (..., 3, F) linear and angular Jacobians over the finger's DOF (m/rad, rad/rad).
+    """
+
+    position: torch.Tensor
+    normal: torch.Tensor
+    axis: torch.Tensor
+    J_pos: torch.Tensor
+    J_rot: torch.Tensor
 
 
 def palm_placements(
@@ -227,12 +264,18 @@ class IKResult:
     """Solutions of a batch of pad-placement problems (all tensors share the batch shape B).
 
     Attributes:
-        dofs: (B, F) finger DOF values. roll: (B,) palm roll correction about the approach axis, radians.
+        dofs: (B, F) finger DOF values, radians.
+        pad_offset: (B,) contact offset along the pad axis, metres.
+        meeting_offset: (B, 2) metres, the meeting point's offset from the target in the disc
+            perpendicular to the direction (basis :func:`disc_basis` of the unrolled direction).
+        roll: (B,) palm roll correction about the approach axis, radians.
         position_error: (B,) metres. angle_error: (B,) radians.
         at_limit: (B,) some DOF within 1e-4 rad of a limit.
     """
 
     dofs: torch.Tensor
+    pad_offset: torch.Tensor
+    meeting_offset: torch.Tensor
     roll: torch.Tensor
     position_error: torch.Tensor
     angle_error: torch.Tensor
@@ -257,6 +300,15 @@ def roll_about_approach(chain: FingerChain, phi: torch.Tensor) -> torch.Tensor:
     return G
 
 
+def disc_basis(direction: torch.Tensor) -> torch.Tensor:
+    """Two unit vectors (B, 3, 2) spanning the plane perpendicular to ``direction`` (B, 3)."""
+    ref = torch.zeros_like(direction)
+    ref[:, 0] = 1.0
+    ref = torch.where((direction[:, :1].abs() > 0.9), torch.roll(ref, 1, dims=-1), ref)
+    e1 = torch.nn.functional.normalize(torch.linalg.cross(direction, ref, dim=-1), dim=-1)
+    return torch.stack([e1, torch.linalg.cross(direction, e1, dim=-1)], dim=-1)
+
+
 def solve_pad_ik(
     chain: FingerChain,
     target_palm: torch.Tensor,
@@ -264,76 +316,108 @@ def solve_pad_ik(
     a0: torch.Tensor,
     params: ReachParams,
     refine_roll: bool = True,
+    s0: torch.Tensor | None = None,
+    m0: torch.Tensor | None = None,
 ) -> IKResult:
     """Task-priority damped least squares: pad on ``target_palm``, facing ``direction_palm`` (B, 3), from ``a0`` (B, F).
 
-    With ``refine_roll`` the palm's roll about its approach axis (through its contact
-    point) is a fourth, unbounded variable: turning the palm by phi is turning the
-    target by -phi in the palm frame. The returned roll composes as
-    ``T_object_palm @ roll_about_approach(chain, roll)``.
+    The variables are the finger's DOF, the contact's offset along the pad (when the pad
+    is a segment), the meeting point's offset in the disc of radius
+    ``params.meeting_radius`` perpendicular to the direction (when positive), and with
+    ``refine_roll`` the palm's roll about its approach axis through its contact point
+    (turning the palm by phi is turning the target by -phi in the palm frame). The
+    returned roll composes as ``T_object_palm @ roll_about_approach(chain, roll)``. ``s0`` (B,)
+    and ``m0`` (B, 2) start the pad and meeting offsets (default 0).
     """
-    a = a0.clone()
-    phi = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
+    B, F = a0.shape
+    dt, dev = a0.dtype, a0.device
+    slide = chain.span_hi > chain.span_lo
+    disc = params.meeting_radius > 0
     lam2 = params.damping**2
-    eye3 = torch.eye(3, dtype=a.dtype, device=a.device)
-    n_var = a.shape[-1] + int(refine_roll)
-    eye_v = torch.eye(n_var, dtype=a.dtype, device=a.device)
+    eye3 = torch.eye(3, dtype=dt, device=dev)
     lo, hi = chain.lower, chain.upper
     axis, c = chain.hand.palm_approach, chain.hand.palm_point
-
-    def rolled(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        G_inv = roll_about_approach(chain, -phi)  # the inverse of turning by phi about the same axis
-        tgt = (G_inv[:, :3, :3] @ target_palm.unsqueeze(-1)).squeeze(-1) + G_inv[:, :3, 3]
-        return tgt, (G_inv[:, :3, :3] @ direction_palm.unsqueeze(-1)).squeeze(-1)
-
-    target, direction = target_palm, direction_palm
+    basis = disc_basis(direction_palm)  # (B, 3, 2): meeting offsets, palm frame
     angle_tol = math.radians(params.angle_tolerance_deg)
 
-    def evaluate(a: torch.Tensor, phi: torch.Tensor) -> IKResult:
-        tgt, dirn = rolled(phi) if refine_roll else (target_palm, direction_palm)
-        pad, normal, _, _ = chain.pad(a)
-        cos = (normal * dirn).sum(-1).clamp(-1.0, 1.0)
+    a = a0.clone()
+    s = torch.zeros(B, dtype=dt, device=dev) if s0 is None else s0.clone()  # pad offset
+    m = torch.zeros(B, 2, dtype=dt, device=dev) if m0 is None else m0.clone()  # meeting offset in the disc
+    phi = torch.zeros(B, dtype=dt, device=dev)
+
+    def placed(m: torch.Tensor, phi: torch.Tensor, rolled: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Meeting point, direction and disc basis in the rolled palm frame."""
+        meet = target_palm + (basis @ m.unsqueeze(-1)).squeeze(-1)
+        if not rolled:
+            return meet, direction_palm, basis
+        G_inv = roll_about_approach(chain, -phi)  # the inverse of turning by phi about the same axis
+        Rg = G_inv[:, :3, :3]
+        meet = (Rg @ meet.unsqueeze(-1)).squeeze(-1) + G_inv[:, :3, 3]
+        return meet, (Rg @ direction_palm.unsqueeze(-1)).squeeze(-1), Rg @ basis
+
+    def evaluate(rolled: bool) -> IKResult:
+        tgt, dirn, _ = placed(m, phi, rolled)
+        state = chain.pad(a, s)
+        cos = (state.normal * dirn).sum(-1).clamp(-1.0, 1.0)
         at_limit = ((a - lo) < 1e-4).any(-1) | ((hi - a) < 1e-4).any(-1)
-        return IKResult(a, phi, torch.linalg.norm(tgt - pad, dim=-1), torch.arccos(cos), at_limit)
+        return IKResult(a, s, m, phi, torch.linalg.norm(tgt - state.position, dim=-1), torch.arccos(cos), at_limit)
 
     first: IKResult | None = None
     for it in range(params.iterations + (params.roll_iterations if refine_roll else 0)):
         if refine_roll and it == params.iterations:
-            first = evaluate(a, phi)
+            first = evaluate(False)
         # Phase 1 at the sampled roll; phase 2 refines the roll from there (a cold start
         # with a free roll drifts into fewer basins).
         roll_now = refine_roll and it >= params.iterations
-        if roll_now:
-            target, direction = rolled(phi)
-        pad, normal, J_pos, J_rot = chain.pad(a)
+        tgt, dirn, basis_now = placed(m, phi, roll_now)
+        state = chain.pad(a, s)
+        # Columns: finger DOF, pad offset, meeting offsets, roll; J_pos is d(pad - meeting).
+        cols_pos, cols_rot = [state.J_pos], [state.J_rot]
+        zero = torch.zeros(B, 3, 1, dtype=dt, device=dev)
+        if slide:
+            cols_pos.append(OFFSET_SCALE * state.axis.unsqueeze(-1))
+            cols_rot.append(zero)
+        if disc:
+            cols_pos.append(-OFFSET_SCALE * basis_now)
+            cols_rot.append(zero.expand(-1, -1, 2))
         if roll_now:
             # Rolling the palm by +phi moves the target by -phi about the axis: as if the pad moved by +phi.
-            J_pos = torch.cat([J_pos, torch.linalg.cross(axis.expand_as(target), target - c, dim=-1).unsqueeze(-1)], -1)
-            J_rot = torch.cat([J_rot, axis.expand_as(target).unsqueeze(-1)], -1)
-        e_pos = target - pad
-        e_rot = torch.linalg.cross(normal, direction, dim=-1)
+            cols_pos.append(torch.linalg.cross(axis.expand_as(tgt), tgt - c, dim=-1).unsqueeze(-1))
+            cols_rot.append(axis.expand_as(tgt).unsqueeze(-1))
+        J_pos, J_rot = torch.cat(cols_pos, -1), torch.cat(cols_rot, -1)
+        n_var = J_pos.shape[-1]
+        e_pos = tgt - state.position
+        e_rot = torch.linalg.cross(state.normal, dirn, dim=-1)
         # Rotations about the pad normal do not change it: drop that component.
-        J_rot = J_rot - normal.unsqueeze(-1) * (normal.unsqueeze(-2) @ J_rot)
+        J_rot = J_rot - state.normal.unsqueeze(-1) * (state.normal.unsqueeze(-2) @ J_rot)
         # Primary task: pad position, damped pseudo-inverse.
         P = J_pos.transpose(-1, -2) @ torch.linalg.inv(J_pos @ J_pos.transpose(-1, -2) + lam2 * eye3)
         step = (P @ e_pos.unsqueeze(-1)).squeeze(-1)
-        # Secondary task in the position task's null space: turn the pad normal toward t.
-        # At the sampled roll a finger of 3 or fewer DOF has no null space left: skip the
-        # secondary task there (the roll phase keeps it, where it trades a little position).
-        if params.orientation_weight > 0 and (roll_now or J_pos.shape[-1] > 3):
-            N = (eye_v if roll_now else eye_v[:-1, :-1] if refine_roll else eye_v) - P @ J_pos
+        # Secondary task in the position task's null space: turn the pad normal toward t
+        # (skipped when three or fewer variables leave no null space).
+        if params.orientation_weight > 0 and n_var > 3:
+            N = torch.eye(n_var, dtype=dt, device=dev) - P @ J_pos
             JrN = J_rot @ N
             rest = e_rot - (J_rot @ step.unsqueeze(-1)).squeeze(-1)
             inner = JrN @ JrN.transpose(-1, -2) + (lam2 / params.orientation_weight**2) * eye3
             step2 = JrN.transpose(-1, -2) @ torch.linalg.solve(inner, rest.unsqueeze(-1))
             step = step + (N @ step2).squeeze(-1)
         step = step.clamp(-params.max_step, params.max_step)
-        a = torch.maximum(torch.minimum(a + step[:, : a.shape[-1]], hi), lo)
+        a = torch.maximum(torch.minimum(a + step[:, :F], hi), lo)
+        k = F
+        if slide:
+            s = (s + OFFSET_SCALE * step[:, k]).clamp(chain.span_lo, chain.span_hi)
+            k += 1
+        if disc:
+            m = m + OFFSET_SCALE * step[:, k : k + 2]
+            m = m * params.meeting_radius / torch.linalg.norm(m, dim=-1, keepdim=True).clamp_min(params.meeting_radius)
+            k += 2
         if roll_now:
-            phi = torch.remainder(phi + step[:, -1] + math.pi, 2 * math.pi) - math.pi
-    last = evaluate(a, phi)
+            phi = torch.remainder(phi + step[:, k] + math.pi, 2 * math.pi) - math.pi
+    last = evaluate(refine_roll)
     if first is None:
         return last
+
     # Keep, per trial, the better of the fixed-roll and the refined-roll solution.
     def rank(r: IKResult) -> torch.Tensor:
         pos_ok = r.position_error <= params.position_tolerance
@@ -353,6 +437,15 @@ def penetration_depth(chain: FingerChain, a: torch.Tensor, T_object_palm: torch.
     centers = hand.spheres(chain.joint_values(a), T_world_palm=T_object_palm)[..., chain.sphere_mask, :]
     d, _ = sdf(centers)
     return (hand.sphere_radius[chain.sphere_mask] - d).amax(dim=-1)
+
+
+def on_functional_part(points: torch.Tensor, samples: ApproachSamples, sdf: SDFGrid, tolerance: float) -> torch.Tensor:
+    """Whether points (B, 3) lie on the functional part (B,): on the surface within ``tolerance`` (metres)
+    and nearest to a surface sample of the part."""
+    x = points.detach().cpu().numpy()
+    _, idx = cKDTree(samples.surface_points).query(x)
+    d, _ = sdf(points)
+    return (d.abs() <= tolerance) & torch.as_tensor(samples.surface_functional[idx], device=points.device)
 
 
 def interpolate_to_vertices(vertices: np.ndarray, points: np.ndarray, values: np.ndarray, k: int) -> np.ndarray:
@@ -410,6 +503,8 @@ def run(
     pos_err = torch.empty(N * K, dtype=dt, device=dev)
     ang_err = torch.empty(N * K, dtype=dt, device=dev)
     depth = torch.empty(N * K, dtype=dt, device=dev)
+    offset = torch.empty(N * K, dtype=dt, device=dev)
+    meeting = torch.empty(N * K, 3, dtype=dt, device=dev)
     angle_tol = math.radians(params.angle_tolerance_deg)
     for start in range(0, N * K, params.batch_size):
         sl = slice(start, min(start + params.batch_size, N * K))
@@ -421,31 +516,39 @@ def run(
             fine = solve_pad_ik(
                 chain, target[sl][near], direction[sl][near], res.dofs[near],
                 dataclasses.replace(params, iterations=0), refine_roll=True,
+                s0=res.pad_offset[near], m0=res.meeting_offset[near],
             )
             res = IKResult(**{
                 f.name: _scatter(getattr(res, f.name), near, getattr(fine, f.name))
                 for f in dataclasses.fields(IKResult)
             })
+        # The meeting point in the object frame (rolling the palm does not move it there).
+        meet_palm = target[sl] + (disc_basis(direction[sl]) @ res.meeting_offset.unsqueeze(-1)).squeeze(-1)
+        meeting[sl] = (T[sl, :3, :3] @ meet_palm.unsqueeze(-1)).squeeze(-1) + T[sl, :3, 3]
         G = roll_about_approach(chain, res.roll)
         T[sl] = T[sl] @ G
         direction[sl] = (G[:, :3, :3].transpose(-1, -2) @ direction[sl].unsqueeze(-1)).squeeze(-1)
         pos_ok = res.position_error <= params.position_tolerance
         ang_ok = res.angle_error <= angle_tol
+        on_part = pos_ok & ang_ok
+        if params.meeting_radius > 0 and bool(on_part.any()):
+            on_part[on_part.clone()] = on_functional_part(meeting[sl][on_part], samples, sdf, params.position_tolerance)
         # Collision checks only where the pad already meets the part (the expensive part of a trial).
         pen = torch.full_like(res.position_error, float("nan"))
-        cand = pos_ok & ang_ok
+        cand = on_part
         if bool(cand.any()):
             pen[cand] = penetration_depth(chain, res.dofs[cand], T[sl][cand], sdf)
         free = pen <= params.penetration_tolerance
         code = torch.where(res.at_limit, JOINT_LIMITS, NO_IK)
         code = torch.where(pos_ok, ORIENTATION, code)
+        code = torch.where(pos_ok & ang_ok, OFF_PART, code)
         code = torch.where(cand, PENETRATION, code)
         code = torch.where(cand & free, REACHABLE, code)
-        outcome[sl], dofs[sl], depth[sl] = code, res.dofs, pen
+        outcome[sl], dofs[sl], depth[sl], offset[sl] = code, res.dofs, pen, res.pad_offset
         pos_err[sl], ang_err[sl] = res.position_error, res.angle_error
         ok = code == REACHABLE
         if bool(ok.any()):
-            _, _, J_pos, _ = chain.pad(res.dofs[ok])
+            J_pos = chain.pad(res.dofs[ok], res.pad_offset[ok]).J_pos
             score[sl][ok] = directional_manipulability(J_pos, direction[sl][ok], res.dofs[ok], chain.lower, chain.upper)
     report(0.95, "scores")
 
@@ -485,6 +588,8 @@ def run(
         position_error=pos_err[flat].cpu().numpy(),
         angle_error=ang_err[flat].cpu().numpy(),
         penetration=depth[flat].cpu().numpy(),
+        pad_offset=offset[flat].cpu().numpy(),
+        meeting_point=meeting[flat].cpu().numpy(),
         finger=finger,
         dof_names=chain.dof_names,
         joint_names=chain.joint_names,

@@ -105,6 +105,8 @@ def synthetic_results(
         position_error=np.where(reachable, rng.uniform(0, 0.002, n), rng.uniform(0.005, 0.05, n)),
         angle_error=np.where(reachable, rng.uniform(0, 0.1, n), rng.uniform(0.2, 1.0, n)),
         penetration=np.zeros(n),
+        pad_offset=np.zeros(n),
+        meeting_point=np.tile(obj.functional_point, (n, 1)),
         finger=finger,
         dof_names=[hand.dof_names[k] for k in dof_idx],
         joint_names=[hand.joint_names[j] for j in chain],

@@ -81,7 +81,7 @@ def test_score_with_pinocchio_jacobians(hand_dir: str, finger: str) -> None:
         a = torch.tensor(rng.uniform(chain.lower.numpy(), chain.upper.numpy()))
         t = torch.tensor(rng.normal(size=3))
         t = t / torch.linalg.norm(t)
-        _, _, J_ours, _ = chain.pad(a)
+        J_ours = chain.pad(a).J_pos
         ours = directional_manipulability(J_ours, t, a, chain.lower, chain.upper)
         # Independent Jacobian: pinocchio at the pad point, then the coupling to DOF.
         q = chain.joint_values(a).numpy()

@@ -10,9 +10,9 @@ palm:
   standoff: 0.002
 
 fingers:
-  f1: {joints: [f1_spread, f1_inner, f1_outer], pad: {body: f1_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0]}}
-  f2: {joints: [f2_spread, f2_inner, f2_outer], pad: {body: f2_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0]}}
-  f3: {joints: [f3_inner, f3_outer], pad: {body: f3_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0]}}
+  f1: {joints: [f1_spread, f1_inner, f1_outer], pad: {body: f1_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0], span: [-0.03, 0.005]}}
+  f2: {joints: [f2_spread, f2_inner, f2_outer], pad: {body: f2_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0], span: [-0.03, 0.005]}}
+  f3: {joints: [f3_inner, f3_outer], pad: {body: f3_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0], span: [-0.03, 0.005]}}
 
 # 4 actuated DOF: one spread angle shared by F1 and F2, one flexion per finger
 # driving inner and outer joints with outer = inner / 3.

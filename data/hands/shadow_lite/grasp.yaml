@@ -10,10 +10,10 @@ palm:
   standoff: 0.002                 # gap kept between palm face and object in placements
 
 fingers:                          # chains from the palm to the fingertip pad
-  ff: {joints: [FFJ4, FFJ3, FFJ2, FFJ1], pad: {body: ffdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0]}}
-  mf: {joints: [MFJ4, MFJ3, MFJ2, MFJ1], pad: {body: mfdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0]}}
-  rf: {joints: [RFJ4, RFJ3, RFJ2, RFJ1], pad: {body: rfdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0]}}
-  th: {joints: [THJ5, THJ4, THJ2, THJ1], pad: {body: thdistal, point: [-0.009, 0.0, 0.018], normal: [-1.0, 0.0, 0.0]}}
+  ff: {joints: [FFJ4, FFJ3, FFJ2, FFJ1], pad: {body: ffdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0], span: [-0.008, 0.003]}}
+  mf: {joints: [MFJ4, MFJ3, MFJ2, MFJ1], pad: {body: mfdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0], span: [-0.008, 0.003]}}
+  rf: {joints: [RFJ4, RFJ3, RFJ2, RFJ1], pad: {body: rfdistal, point: [0.0, -0.009, 0.014], normal: [0.0, -1.0, 0.0], span: [-0.008, 0.003]}}
+  th: {joints: [THJ5, THJ4, THJ2, THJ1], pad: {body: thdistal, point: [-0.009, 0.0, 0.018], normal: [-1.0, 0.0, 0.0], span: [-0.012, 0.003]}}
 
 # Actuated DOF -> joints: q_joint = offset + sum_dof coef * a_dof. J1 and J2 of
 # each finger share one actuator (J0 = J1 + J2); the kinematic model splits it 1:1.
