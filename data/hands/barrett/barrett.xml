@@ -40,8 +40,8 @@
       <body name="f1_knuckle" pos="0.025 0 0">
         <inertial mass="0.05" pos="0 0.025 0" diaginertia="1e-05 1e-05 1e-05"/>
         <joint name="f1_spread" class="spread" axis="0 0 -1"/>
-        <geom name="f1_knuckle" size="0.012" fromto="0 0 0.006 0 0.05 0.006"/>
-        <body name="f1_inner" pos="0 0.05 0.012">
+        <geom name="f1_knuckle" size="0.012" fromto="0 0 -0.006 0 0.05 -0.006"/>
+        <body name="f1_inner" pos="0 0.05 0.006">
           <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
           <joint name="f1_inner" class="inner"/>
           <geom name="f1_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>
@@ -58,8 +58,8 @@
       <body name="f2_knuckle" pos="-0.025 0 0">
         <inertial mass="0.05" pos="0 0.025 0" diaginertia="1e-05 1e-05 1e-05"/>
         <joint name="f2_spread" class="spread" axis="0 0 1"/>
-        <geom name="f2_knuckle" size="0.012" fromto="0 0 0.006 0 0.05 0.006"/>
-        <body name="f2_inner" pos="0 0.05 0.012">
+        <geom name="f2_knuckle" size="0.012" fromto="0 0 -0.006 0 0.05 -0.006"/>
+        <body name="f2_inner" pos="0 0.05 0.006">
           <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
           <joint name="f2_inner" class="inner"/>
           <geom name="f2_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>
@@ -74,7 +74,7 @@
 
       <!-- F3 has no spread joint; its frame is turned 180 deg about z so that it
            flexes toward +y, facing F1 and F2. -->
-      <body name="f3_inner" pos="0 -0.05 0.012" quat="0 0 0 1">
+      <body name="f3_inner" pos="0 -0.05 0.006" quat="0 0 0 1">
         <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
         <joint name="f3_inner" class="inner"/>
         <geom name="f3_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>
