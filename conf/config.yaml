@@ -53,6 +53,9 @@ hydra:
     subdir: ${hydra.job.num}_${oc.select:object.name,none}_${oc.select:hand.name,none}
   job:
     chdir: false
+  callbacks:
+    sweep_summary:            # one table over all jobs when a multirun ends (pipeline/sweep.py)
+      _target_: pipeline.sweep.SweepSummary
   help:
     app_name: pipeline
     header: |-

@@ -59,14 +59,28 @@ def check_overrides(argv: list[str]) -> None:
         raise UserInputError("; ".join(lines[:2]) or type(exc).__name__) from None
 
 
+#: In a sweep, a job that stopped on bad input leaves its one-line reason here (the sweep summary lists it).
+JOB_ERROR_FILE = "error.txt"
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def hydra_main(cfg: DictConfig) -> None:
+    from hydra.types import RunMode
+
     from pipeline.runner import run_pipeline
 
+    hydra_cfg = HydraConfig.get()
+    run_dir = Path(hydra_cfg.runtime.output_dir)
     try:
-        run_pipeline(to_plain(cfg), run_dir=Path(HydraConfig.get().runtime.output_dir))
+        run_pipeline(to_plain(cfg), run_dir=run_dir)
     except UserInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        if hydra_cfg.mode == RunMode.MULTIRUN:
+            # One job's bad input (e.g. a hand that cannot reach an object's functional part) must not stop
+            # the other jobs: record it; the sweep summary lists it and the sweep exits non-zero.
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / JOB_ERROR_FILE).write_text(f"{exc}\n")
+            return
         sys.exit(EXIT_USER_ERROR)
 
 

@@ -11,6 +11,7 @@ results are.
 from __future__ import annotations
 
 import importlib.metadata
+import json
 import platform
 import socket
 import subprocess
@@ -229,6 +230,9 @@ def run_pipeline(
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "summary.md").write_text("\n".join(summary_markdown(result, obj, hand)) + "\n")
+        (run_dir / "summary.json").write_text(json.dumps(summary_record(result, obj, hand), indent=1) + "\n")
+        # Deterministic receipt (no timings): DVC tracks it, so a stage reruns downstream only when a key changed.
+        (run_dir / "keys.json").write_text(json.dumps({o.name: o.key for o in result.outcomes}, indent=1) + "\n")
     return result
 
 
@@ -278,6 +282,24 @@ def summary_lines(result: RunResult, obj: ObjectModel, hand: HandModel | None) -
     if result.run_dir is not None:
         lines.append(f"run folder {result.run_dir}")
     return lines
+
+
+def summary_record(result: RunResult, obj: ObjectModel, hand: HandModel | None) -> dict[str, Any]:
+    """The run's machine-readable summary (``summary.json`` in the run folder; sweeps tabulate these)."""
+    stages = []
+    for o in result.outcomes:
+        metrics = getattr(result.artifacts.get(o.name), "metrics", None)
+        stages.append({
+            "name": o.name, "status": o.status, "seconds": o.seconds, "key": o.key, "summary": o.summary,
+            "metrics": metrics() if callable(metrics) else {},
+        })
+    return {
+        "object": obj.name,
+        "hand": hand.name if hand else None,
+        "store": str(result.store_path),
+        "snapshot": result.snapshot,
+        "stages": stages,
+    }
 
 
 def summary_markdown(result: RunResult, obj: ObjectModel, hand: HandModel | None) -> list[str]:

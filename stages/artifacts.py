@@ -116,6 +116,15 @@ class ReachMap:
     object_name: str
     hand_name: str
 
+    def metrics(self) -> dict[str, float]:
+        """Key figures for sweep tables."""
+        s = self.score_normalised[self.reachable]
+        return {
+            "reachable_fraction": self.reachable_fraction,
+            "reachable_points": int(self.reachable.sum()),
+            "score_median": float(np.median(s)) if s.size else 0.0,
+        }
+
     def summary(self) -> str:
         """Reachable fraction, score distribution and why the rest failed."""
         counts = np.bincount(self.outcome.astype(np.int64), minlength=len(REACH_OUTCOMES))
@@ -166,6 +175,10 @@ class Heatmap:
     object_name: str
     hand_name: str
     finger: str
+
+    def metrics(self) -> dict[str, float]:
+        """Key figures for sweep tables."""
+        return {"clusters": len(self.cluster_sizes), "region_points": int(self.region.sum())}
 
     def summary(self) -> str:
         """Cluster count and the selected cluster's size."""
