@@ -29,6 +29,8 @@ reach:                      # functional reachability IK (stages/reach.py)
   trials: 64                # palm rolls / IK restarts per point (paper: 5)
   iterations: 20            # damped least-squares iterations at the sampled palm roll
   roll_iterations: 15       # further iterations that also refine the roll
+  prune_after: 8            # then trials farther than prune_distance stop (0: never)
+  prune_distance: 0.05      # m
   position_tolerance: 0.003 # pad to functional point, m
   angle_tolerance_deg: 25.0 # pad normal to the function direction, degrees
   meeting_radius: 0.01      # the meeting point may slide this far over the functional part, m (0: the point)

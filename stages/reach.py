@@ -82,6 +82,9 @@ class ReachParams:
         iterations: damped least-squares iterations at the sampled palm roll.
         roll_iterations: further iterations that also refine the palm roll, for trials that
             ended near the point.
+        prune_after: after this many iterations, trials whose pad is farther than
+            ``prune_distance`` from the point stop (0: never); they almost never converge.
+        prune_distance: metres.
         position_tolerance: pad to meeting point, metres.
         angle_tolerance_deg: pad normal to t, degrees.
         meeting_radius: the meeting point may move this far (metres) from the functional point in
@@ -98,6 +101,8 @@ class ReachParams:
     trials: int = 64
     iterations: int = 20
     roll_iterations: int = 15
+    prune_after: int = 8
+    prune_distance: float = 0.05
     position_tolerance: float = 0.003
     angle_tolerance_deg: float = 25.0
     meeting_radius: float = 0.01
@@ -116,6 +121,8 @@ class ReachParams:
             trials=get_int(cfg, "trials", "reach", minimum=1),
             iterations=get_int(cfg, "iterations", "reach", minimum=1),
             roll_iterations=get_int(cfg, "roll_iterations", "reach", minimum=0),
+            prune_after=get_int(cfg, "prune_after", "reach", minimum=0),
+            prune_distance=get_float(cfg, "prune_distance", "reach", minimum=0.0, maximum=1.0, strict=True),
             position_tolerance=get_float(cfg, "position_tolerance", "reach", minimum=0.0, maximum=0.05, strict=True),
             angle_tolerance_deg=get_float(cfg, "angle_tolerance_deg", "reach", minimum=0.0, maximum=180.0, strict=True),
             meeting_radius=get_float(cfg, "meeting_radius", "reach", minimum=0.0, maximum=0.05),
@@ -431,6 +438,29 @@ def solve_pad_ik(
     return IKResult(**picked)
 
 
+def _first_phase(
+    chain: FingerChain, target: torch.Tensor, direction: torch.Tensor, a0: torch.Tensor, params: ReachParams
+) -> IKResult:
+    """The fixed-roll iterations, stopping early the trials still far from the point after ``prune_after``.
+
+    The solver's state is its variables, so continuing a trial from its result equals not stopping.
+    """
+    if not 0 < params.prune_after < params.iterations:
+        return solve_pad_ik(chain, target, direction, a0, params, refine_roll=False)
+    res = solve_pad_ik(chain, target, direction, a0, dataclasses.replace(params, iterations=params.prune_after),
+                       refine_roll=False)
+    go_on = res.position_error <= params.prune_distance
+    if not bool(go_on.any()):
+        return res
+    rest = solve_pad_ik(
+        chain, target[go_on], direction[go_on], res.dofs[go_on],
+        dataclasses.replace(params, iterations=params.iterations - params.prune_after), refine_roll=False,
+        s0=res.pad_offset[go_on], m0=res.meeting_offset[go_on],
+    )
+    return IKResult(**{f.name: _scatter(getattr(res, f.name), go_on, getattr(rest, f.name))
+                       for f in dataclasses.fields(IKResult)})
+
+
 def penetration_depth(chain: FingerChain, a: torch.Tensor, T_object_palm: torch.Tensor, sdf: SDFGrid) -> torch.Tensor:
     """Deepest penetration (B,) of the palm's and the functional finger's collision spheres, metres (<= 0: free)."""
     hand = chain.hand
@@ -509,7 +539,7 @@ def run(
     for start in range(0, N * K, params.batch_size):
         sl = slice(start, min(start + params.batch_size, N * K))
         report(start / (N * K), "IK")
-        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], params, refine_roll=False)
+        res = _first_phase(chain, target[sl], direction[sl], a0[sl], params)
         # The roll phase only for trials already near the point: it refines, it does not search.
         near = res.position_error <= ROLL_PHASE_RADIUS * params.position_tolerance
         if params.roll_iterations and bool(near.any()):
