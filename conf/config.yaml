@@ -12,7 +12,8 @@ functional_finger: null     # null: the object's role (index, thumb) mapped by t
 
 outputs:                    # written into the run folder
   figures: true             # PNG heatmap figure (MuJoCo offscreen, MUJOCO_GL=egl)
-  recording: true           # rerun .rrd recording
+  recording: true           # rerun .rrd recordings (heatmap; with simulate, the shown grasp's rollout)
+  animation: true           # with simulate, a GIF of the shown grasp's rollout
 
 store:
   path: outputs/store       # Icechunk repository (relative to the working directory)
@@ -46,6 +47,68 @@ cluster:                    # HDBSCAN refinement (stages/cluster.py)
   min_samples: 3
   selection_epsilon: 0.0    # m
   neighbours: 6
+
+plan:                       # functional eigengrasp planner, GraspIt's annealer batched (stages/plan.py)
+  steps: 490                # GraspIt step count; 70000 = the paper (40000 legal steps from k=30000); fewer
+                            # compress the same temperature span (stride 70000/steps)
+  chains: 24                # chains per attempt, advanced together (GraspIt: 1)
+  attempts: 1               # planner attempts, batched; each returns best_k grasps
+  best_k: 5                 # distinct grasps returned per attempt
+  finish_k: 8               # distinct best states finished (auto-grasp, metrics) per attempt, >= best_k
+  rank: verified            # verified: the attempt's functional grasps first; energy: lowest energy after closing (paper)
+  best_list: 20             # GraspIt's best list per chain
+  candidates: 3             # neighbours drawn per chain and round (GraspIt's redraws of illegal ones)
+  round_factor: 2.0         # round budget: round_factor * legal steps per chain
+  resample_every: 20        # rounds between resampling the worse half of the chains onto the better (0: off)
+  distinct_distance: 0.2    # GraspIt's max(|dt| / object radius, 0.5 |d angle| / pi)
+  weights: null             # {alpha, beta, gamma}; null = the hand's (paper: Shadow 0.75/0.2/0.05, Barrett 0.6/0.35/0.05)
+  omega: 0.1                # palm energy: heatmap score threshold
+  max_energy: 1000.0        # palm energy outside the region, mm equivalents
+  palm_score_gain: 10.0     # palm energy: mm equivalents per unit heatmap score
+  penetration_tolerance: 0.0015  # sphere depth allowed while planning, m (below max_penetration)
+  self_collision: true      # spheres of different fingers must not overlap
+  seed_from_reach: true     # chains start at the reach stage's placements in the refined region
+  free_functional_finger: true  # the functional finger's own DOF are search variables (false: 6 + N)
+  refine_functional: true   # before closing, re-solve the functional finger onto the part (reach IK) where it is off it
+  track_functional: 3       # pad IK iterations per evaluated state holding the functional finger on the part (0: off)
+  approach_distance: 0.01   # before closing, move the hand along its approach axis up to this far until the palm touches, m
+  close_step: 0.01          # auto-grasp step, rad (GraspIt)
+  touch: 0.0002             # auto-grasp contact distance, m (GraspIt)
+  contact_distance: 0.002   # a collision sphere this close to the surface after closing is a contact, m
+  friction: null            # Coulomb coefficient of the epsilon / volume metrics; null: the object's
+  cone_edges: 8             # friction-cone edges
+  functional_distance: 0.005    # functional grasp: pad to the functional part, m
+  functional_angle_deg: 30.0    # functional grasp: pad normal to t, degrees
+  max_penetration: 0.002    # functional grasp: deepest penetration, m
+
+simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py, sim_scene.py); s, m, N, rad
+  timestep: 0.002
+  approach_time: 0.15       # from pre_grasp_offset back along the approach axis, contacts off
+  pre_grasp_offset: 0.05
+  close_time: 0.25          # fingers close on the held object
+  settle_time: 0.2          # released: half without gravity (then the lift reference), half with
+  open_margin: 0.3          # rad the closing DOF start open from the plan
+  squeeze: 0.4              # rad beyond the plan, holding fingers touching the object
+  squeeze_distance: 0.005   # m: a link this close "touches"
+  lift_height: 0.1
+  lift_time: 1.0
+  max_deviation: 0.02       # m, in-hand limit for lift / disturbance / collapse
+  max_angle_deg: 15.0
+  press_force: 1.0          # N along t on the functional part
+  press_travel: 0.02
+  press_time: 0.25
+  press_max_deviation: 0.01
+  region_tolerance: 0.005   # m, contact to functional-part samples
+  disturb_force: 4.0        # N (the paper's)
+  disturb_time: 0.2         # s per direction
+  collapse_max_force: 30.0  # N, end of the collapse ramp
+  collapse_time: 0.5
+  max_penetration: 0.005    # m, deeper initial penetration is rejected before simulating
+  decomposition_threshold: 0.03   # CoACD concavity
+  max_hulls: 16
+  max_hull_vertices: 256
+  seed: 0
+  workers: 1                # worker processes (results do not depend on it)
 
 hydra:
   run:

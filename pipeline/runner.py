@@ -33,6 +33,9 @@ from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
 
+#: Simulation steps per frame of a run's rollout recording and animation (2 ms steps: 25 frames/s).
+ROLLOUT_FRAME_EVERY = 20
+
 PACKAGES = ("torch", "numpy", "mujoco", "trimesh", "zarr", "icechunk", "libigl", "pin", "hydra-core")
 
 
@@ -225,7 +228,7 @@ def run_pipeline(
     for line in summary_lines(result, obj, hand):
         log(line)
     if run_dir is not None:
-        for line in write_views(cfg.get("outputs") or {}, run_dir, obj, hand, artifacts):
+        for line in write_views(cfg.get("outputs") or {}, run_dir, obj, hand, artifacts, cfg):
             log(line)
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -237,15 +240,21 @@ def run_pipeline(
 
 
 def write_views(
-    outputs: Mapping[str, Any], run_dir: Path, obj: ObjectModel, hand: HandModel | None, artifacts: Mapping[str, Any]
+    outputs: Mapping[str, Any],
+    run_dir: Path,
+    obj: ObjectModel,
+    hand: HandModel | None,
+    artifacts: Mapping[str, Any],
+    cfg: Mapping[str, Any] | None = None,
 ) -> list[str]:
-    """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result, in the run folder.
+    """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result, and with a simulate
+    result the shown grasp's rollout (.rrd and GIF), in the run folder.
 
     Results are committed before this runs, so a failure here (e.g. no EGL) is reported and loses nothing.
     """
     if "cluster" not in artifacts or hand is None:
         return []
-    lines = []
+    lines: list[str] = []
     run_dir.mkdir(parents=True, exist_ok=True)
     stem = f"heatmap_{obj.name}_{hand.name}"
     if outputs.get("figures", True):
@@ -266,6 +275,43 @@ def write_views(
             run_dir / f"{stem}.rrd", obj, artifacts["sample"], artifacts["reach"], artifacts["cluster"], hand
         )
         lines.append(f"recording {path} (open with: rerun {path})")
+    if "simulate" in artifacts:
+        lines += _rollout_views(outputs, run_dir, obj, hand, artifacts, cfg)
+    return lines
+
+
+def _rollout_views(
+    outputs: Mapping[str, Any],
+    run_dir: Path,
+    obj: ObjectModel,
+    hand: HandModel,
+    artifacts: Mapping[str, Any],
+    cfg: Mapping[str, Any] | None,
+) -> list[str]:
+    """The rollout of the grasp the run shows (the first that passed simulation, else the first simulated)."""
+    from pipeline.rollout_views import capture_rollout, grasp_to_show, render_rollout_gif, write_rollout_recording
+    from pipeline.stage_graph import decomposition_cache
+    from stages.simulate import GraspInput, SimulateParams
+
+    i = grasp_to_show(artifacts["simulate"])
+    if i is None or cfg is None:
+        return ["rollout: every planned grasp was rejected before simulating: no rollout to show"]
+    grasps = artifacts["plan"]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    frames = capture_rollout(
+        SimulateParams.from_config(cfg["simulate"]), GraspInput(grasps.T_object_palm[i], grasps.joints[i]),
+        obj, hand, grasps.finger, decomposition_cache(cfg), every=ROLLOUT_FRAME_EVERY,
+    )
+    stem = f"rollout_{obj.name}_{hand.name}"
+    lines = []
+    if outputs.get("recording", True):
+        path = write_rollout_recording(run_dir / f"{stem}.rrd", frames, obj, hand)
+        lines.append(f"rollout recording {path} (grasp {i})")
+    if outputs.get("animation", True):
+        try:
+            lines.append(f"rollout animation {render_rollout_gif(run_dir / f'{stem}.gif', frames)}")
+        except Exception as exc:  # rendering needs EGL; the results are already stored
+            lines.append(f"warning: rollout animation not rendered: {type(exc).__name__}: {exc}")
     return lines
 
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from stages import cluster, reach, sample
-from stages.artifacts import ApproachSamples, Heatmap, ReachMap
+from stages import cluster, plan, reach, sample, simulate
+from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -99,6 +100,37 @@ def _cluster(ctx: StageContext, inputs: Mapping[str, Any]) -> Heatmap:
     return cluster.run(params, inputs["reach"], inputs["sample"], ctx.obj)
 
 
+def _validate_plan(cfg: Mapping[str, Any]) -> None:
+    plan.PlanParams.from_config(cfg["plan"])
+
+
+def _preflight_plan(ctx: StageContext) -> None:
+    """The functional finger and the energy weights (the hand's defaults when plan.weights is null)."""
+    functional_finger(ctx)
+    plan.PlanParams.from_config(ctx.cfg["plan"]).energy_weights(ctx.require_hand())
+
+
+def _plan(ctx: StageContext, inputs: Mapping[str, Any]) -> Grasps:
+    params = plan.PlanParams.from_config(ctx.cfg["plan"])
+    return plan.run(
+        params, inputs["sample"], inputs["reach"], inputs["cluster"], ctx.obj, ctx.require_hand(),
+        functional_finger(ctx), int(ctx.cfg["seed"]), ctx.progress,
+    )
+
+
+def decomposition_cache(cfg: Mapping[str, Any]) -> Path:
+    """Where the simulate stage caches convex decompositions: ``coacd/`` beside the store."""
+    store = Path((cfg.get("store") or {}).get("path", "outputs/store"))
+    return store.parent / "coacd"
+
+
+def _simulate(ctx: StageContext, inputs: Mapping[str, Any]) -> SimResults:
+    params = simulate.SimulateParams.from_config(ctx.cfg["simulate"])
+    grasps = inputs["plan"]
+    return simulate.run(params, grasps, ctx.obj, ctx.require_hand(), grasps.finger, decomposition_cache(ctx.cfg),
+                        ctx.progress)
+
+
 STAGES: dict[str, StageSpec] = {
     "sample": StageSpec(
         name="sample",
@@ -130,5 +162,26 @@ STAGES: dict[str, StageSpec] = {
         inputs=("reach", "sample"),
         compute=_cluster,
         validate=lambda cfg: cluster.ClusterParams.from_config(cfg["cluster"]),
+    ),
+    "plan": StageSpec(
+        name="plan",
+        artifact=Grasps,
+        reads=("plan", "seed", "functional_finger"),
+        object_facets=("geometry", "finger", "physics"),  # physics: the object's friction (metrics)
+        reads_hand=True,
+        inputs=("cluster", "reach", "sample"),
+        compute=_plan,
+        validate=_validate_plan,
+        preflight=_preflight_plan,
+    ),
+    "simulate": StageSpec(
+        name="simulate",
+        artifact=SimResults,
+        reads=("simulate",),
+        object_facets=("geometry", "finger", "physics"),
+        reads_hand=True,
+        inputs=("plan",),
+        compute=_simulate,
+        validate=lambda cfg: simulate.SimulateParams.from_config(cfg["simulate"]),
     ),
 }

@@ -163,9 +163,9 @@ class ArtifactStore:
             raise StoreError(f"store {str(self.path)!r} has no {cls.STAGE} result {key!r}")  # type: ignore[attr-defined]
         return load_artifact(root[path], cls)
 
-    def provenance(self, stage: str, key: str) -> dict[str, Any]:
-        """The provenance attributes of a stored result."""
-        return dict(self._root()[_group_path(stage, key)].attrs["provenance"])
+    def provenance(self, stage: str, key: str, snapshot: str | None = None, tag: str | None = None) -> dict[str, Any]:
+        """The provenance attributes of a stored result (at the tip, a snapshot or a tag)."""
+        return dict(self._root(snapshot, tag)[_group_path(stage, key)].attrs["provenance"])
 
     def write(self, artifact: Any, key: str, provenance: Mapping[str, Any]) -> str | None:
         """Commit ``artifact`` under its stage and ``key``.

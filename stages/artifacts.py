@@ -189,3 +189,222 @@ class Heatmap:
             f"{self.selected}: {int(self.region.sum())} points, mean score "
             f"{self.cluster_mean_scores[self.selected]:.2f}"
         )
+
+
+@dataclass(frozen=True)
+class SimResults:
+    """Output of the simulate stage: each grasp's MuJoCo checks (stages/sim_protocol.py), G grasps.
+
+    Deviations are of the object's in-hand pose (centre of mass and orientation in the palm frame).
+    NaN marks a figure whose step did not run (rejected grasps run nothing; a failed lift ends the rollout).
+
+    Attributes:
+        passed: (G,) bool, lift, press and disturbance all passed.
+        rejected: (G,) bool, deep initial penetration: not simulated.
+        initial_penetration: (G,) m, deepest hand-object penetration at the planned configuration.
+        lift_ok: (G,) bool; lift_deviation: (G,) m; lift_angle: (G,) rad (largest during the lift).
+        press_ok: (G,) bool; press_force: (G,) N, largest push along t on the functional part;
+            press_deviation: (G,) m, the object's in-hand motion during the press.
+        disturb_ok: (G,) bool, held in all six directions; disturb_deviation: (G, 6) m and
+            disturb_angle: (G, 6) rad, largest per direction (order ``directions``).
+        weakest_direction: (G,) int8 index into ``directions`` of the collapse ramp (-1: not run).
+        collapse_force: (G,) N at which the object left the hand (``collapse_max_force`` when held).
+        collapse_held: (G,) bool, the object stayed in hand up to ``collapse_max_force``.
+        directions: the disturbance directions ("+x", ...), world frame = object frame at the start.
+        finger, object_name, object_hash, hand_name: what was simulated.
+        object_mass: kg. required_press_force, disturb_force, collapse_max_force: N, the protocol's.
+    """
+
+    STAGE: ClassVar[str] = "simulate"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    passed: np.ndarray
+    rejected: np.ndarray
+    initial_penetration: np.ndarray
+    lift_ok: np.ndarray
+    lift_deviation: np.ndarray
+    lift_angle: np.ndarray
+    press_ok: np.ndarray
+    press_force: np.ndarray
+    press_deviation: np.ndarray
+    disturb_ok: np.ndarray
+    disturb_deviation: np.ndarray
+    disturb_angle: np.ndarray
+    weakest_direction: np.ndarray
+    collapse_force: np.ndarray
+    collapse_held: np.ndarray
+    directions: list[str]
+    finger: str
+    object_name: str
+    object_hash: str
+    hand_name: str
+    object_mass: float
+    required_press_force: float
+    disturb_force: float
+    collapse_max_force: float
+
+    def summary(self) -> str:
+        """Passes per step and the Table II figures."""
+        g = len(self.passed)
+        row = self.table_ii_row()
+        dev = "-" if not np.isfinite(row["deviation_mean_cm"]) else (
+            f"{row['deviation_mean_cm']:.2f} +- {row['deviation_std_cm']:.2f} cm"
+        )
+        force = "-" if not np.isfinite(row["collapse_mean_n"]) else (
+            f"{row['collapse_mean_n']:.1f} +- {row['collapse_std_n']:.1f} N ({row['collapse_held']} held to "
+            f"{self.collapse_max_force:g} N)"
+        )
+        return (
+            f"{int(self.passed.sum())}/{g} grasps pass (finger {self.finger}): {int(self.rejected.sum())} rejected "
+            f"for penetration, lift {int(self.lift_ok.sum())}, press {int(self.press_ok.sum())}, "
+            f"{self.disturb_force:g} N disturbance {int(self.disturb_ok.sum())}; deviation {dev}; collapse {force}"
+        )
+
+    def table_ii_row(self) -> dict[str, str | int | float]:
+        """The paper's Table II figures: success / trials, object deviation (cm) under the disturbance and
+        collapse force (N), mean and std over the passing grasps (deviation over their six directions;
+        a grasp that held to ``collapse_max_force`` counts with that force, ``collapse_held`` says how many).
+        """
+        ok = np.asarray(self.passed, dtype=bool)
+        dev = 100.0 * np.asarray(self.disturb_deviation, dtype=np.float64)[ok].ravel()
+        force = np.asarray(self.collapse_force, dtype=np.float64)[ok]
+        stat = lambda x: (float(np.mean(x)), float(np.std(x))) if x.size else (float("nan"), float("nan"))  # noqa: E731
+        (dm, ds), (fm, fs) = stat(dev), stat(force)
+        return {
+            "object": self.object_name,
+            "hand": self.hand_name,
+            "successes": int(ok.sum()),
+            "trials": len(ok),
+            "deviation_mean_cm": dm,
+            "deviation_std_cm": ds,
+            "collapse_mean_n": fm,
+            "collapse_std_n": fs,
+            "collapse_held": int(np.asarray(self.collapse_held, dtype=bool)[ok].sum()),
+        }
+
+
+@dataclass(frozen=True)
+class Grasps:
+    """Output of the plan stage: functional grasps, ``best_k`` per attempt, finished by auto-grasp.
+
+    G grasps (rows grouped by attempt, each attempt's ordered by energy after closing: its row
+    with ``rank`` 0 is the attempt's result), A attempts, C chains per attempt, P trace points.
+    Energies are GraspIt's mm equivalents (:mod:`stages.grasp_energy`).
+
+    Attributes:
+        T_object_palm: (G, 4, 4) palm body pose, object frame, metres.
+        joints: (G, n_joints) joint values after closing, radians, in ``joint_names`` order.
+        dofs: (G, n_dof) actuated DOF values (``dof_names``). eigen: (G, n_eigen) eigengrasp
+            amplitudes whose image is the projection of ``dofs`` on the eigengrasps (``eigen_names``).
+        energy, energy_contact, energy_functional, energy_palm: (G,) hybrid energy and its terms
+            after closing. energy_planned: (G,) the annealer's energy of the state before closing.
+        step_found: (G,) GraspIt step counter k at which the state entered its chain's best list.
+        functional_distance: (G,) metres, functional pad segment to the functional part's samples.
+        functional_angle: (G,) radians, pad normal to the function direction t.
+        penetration: (G,) metres, deepest collision-sphere penetration into the object (<= 0: none).
+        contact_count: (G,) virtual contacts within the contact distance of the surface.
+        epsilon, volume: (G,) Ferrari-Canny epsilon and wrench-hull volume of all contacts.
+        epsilon_holding, volume_holding: (G,) the same without the functional finger's contacts.
+        functional_ok: (G,) bool, pad on the functional part within tolerance, facing t.
+        force_closure: (G,) bool, epsilon_holding > 0.
+        success: (G,) bool, a functional grasp: functional_ok, penetration within the limit, force closure.
+        attempt: (G,) int attempt index. rank: (G,) int position within the attempt.
+        attempt_success: (A,) bool, the attempt's first grasp is a functional grasp.
+        trace_energy: (A, C, P) float32 each chain's current energy at the traced rounds (NaN before
+            its first legal state). trace_round: (P,) the traced rounds.
+        joint_names, dof_names, eigen_names, variable_names: column names (variable_names: the
+            annealer's search variables).
+        finger, object_name, object_hash, hand_name: what was planned.
+        weights: the energy weights {alpha, beta, gamma} used.
+        attempts, chains, steps (GraspIt step count), legal_steps (per chain): the run's size.
+        seeded: chains started at the reach stage's placements. free_functional_finger: the
+            functional finger's DOF were search variables.
+        legal_fraction: share of evaluated neighbours that were collision-free.
+        seconds_annealing: wall time of the annealing of all attempts; seconds_per_attempt: the
+            whole stage's wall time divided by the attempts.
+    """
+
+    STAGE: ClassVar[str] = "plan"
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    T_object_palm: np.ndarray
+    joints: np.ndarray
+    dofs: np.ndarray
+    eigen: np.ndarray
+    energy: np.ndarray
+    energy_contact: np.ndarray
+    energy_functional: np.ndarray
+    energy_palm: np.ndarray
+    energy_planned: np.ndarray
+    step_found: np.ndarray
+    functional_distance: np.ndarray
+    functional_angle: np.ndarray
+    penetration: np.ndarray
+    contact_count: np.ndarray
+    epsilon: np.ndarray
+    volume: np.ndarray
+    epsilon_holding: np.ndarray
+    volume_holding: np.ndarray
+    functional_ok: np.ndarray
+    force_closure: np.ndarray
+    success: np.ndarray
+    attempt: np.ndarray
+    rank: np.ndarray
+    attempt_success: np.ndarray
+    trace_energy: np.ndarray
+    trace_round: np.ndarray
+    joint_names: list[str]
+    dof_names: list[str]
+    eigen_names: list[str]
+    variable_names: list[str]
+    finger: str
+    object_name: str
+    object_hash: str
+    hand_name: str
+    weights: dict[str, float]
+    attempts: int
+    chains: int
+    steps: int
+    legal_steps: int
+    seeded: bool
+    free_functional_finger: bool
+    legal_fraction: float
+    seconds_annealing: float
+    seconds_per_attempt: float
+
+    def best_index(self) -> int:
+        """Row of the grasp to show: the lowest-energy functional grasp, else the lowest-energy grasp."""
+        ok = np.nonzero(self.success)[0]
+        rows = ok if ok.size else np.arange(len(self.energy))
+        return int(rows[np.argmin(self.energy[rows])])
+
+    def summary(self) -> str:
+        """Attempts that found a functional grasp, and the shown grasp's energies and metrics."""
+        n_ok = int(np.asarray(self.attempt_success).sum())
+        head = (
+            f"{self.attempts} attempt(s) x {self.chains} chains, {self.steps} steps ({self.legal_steps} legal), "
+            f"{'seeded from reach' if self.seeded else 'unseeded'}, finger {self.finger}: "
+        )
+        i = self.best_index()
+        metrics = (
+            f"E {self.energy[i]:.2f} (contact {self.energy_contact[i]:.2f}, "
+            f"functional {self.energy_functional[i]:.2f}, palm {self.energy_palm[i]:.2f}), "
+            f"pad {1000 * self.functional_distance[i]:.1f} mm / "
+            f"{np.degrees(self.functional_angle[i]):.0f} deg from the part, penetration "
+            f"{1000 * max(0.0, float(self.penetration[i])):.1f} mm, {int(self.contact_count[i])} contacts, "
+            f"epsilon {self.epsilon[i]:.3f} (holding {self.epsilon_holding[i]:.3f})"
+        )
+        timing = f"; {self.seconds_per_attempt:.2f} s per attempt"
+        if n_ok:
+            return f"{head}functional grasp in {n_ok}/{self.attempts} attempts; best: {metrics}{timing}"
+        why = []
+        if not self.functional_ok[i]:
+            why.append("functional pad off the part or not facing t")
+        if not self.force_closure[i]:
+            why.append("holding contacts without force closure")
+        if self.functional_ok[i] and self.force_closure[i]:
+            why.append("penetration over the limit")
+        return (
+            f"{head}NO functional grasp found in {self.attempts} attempt(s) ({'; '.join(why)}); "
+            f"closest: {metrics}{timing}"
+        )

@@ -1,0 +1,114 @@
+"""Dataset export and posed-scene export, read back with pandas, trimesh and MuJoCo.
+
+One small pipeline run (remote, Shadow hand: sample -> ... -> simulate) fills a store; the
+export is read back and a grasp's hand pose is rebuilt from the table alone (hand model from the
+exported folder, joints and palm pose from the row) and compared with the stored artifact's
+forward kinematics.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import trimesh
+
+from pipeline.config import PROJECT_ROOT, compose
+from pipeline.export import COLUMNS, main
+from pipeline.runner import run_pipeline
+from pipeline.store import ArtifactStore
+from stages.artifacts import Grasps
+from stages.hand_model import HandModel
+
+SMALL = ["sample.points=200", "sample.surface_samples=6000", "plan.steps=400", "plan.chains=16"]
+
+
+@pytest.fixture(scope="module")
+def filled(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Grasps, str]:
+    root = tmp_path_factory.mktemp("export")
+    store = root / "store"
+    cfg = compose(["+object=remote", "+hand=shadow", f"store.path={store}", *SMALL])
+    result = run_pipeline(cfg, show_progress=False, log=lambda line: None)
+    plan_key = next(o.key for o in result.outcomes if o.name == "plan")
+    return store, result.artifacts["plan"], plan_key
+
+
+def test_dataset_round_trip_rebuilds_the_hand_pose(filled, tmp_path: Path) -> None:
+    store, grasps, plan_key = filled
+    out = tmp_path / "dataset"
+    assert main(["dataset", "--store", str(store), "--out", str(out)]) == 0
+    table = pd.read_parquet(out / "grasps.parquet")
+    assert list(table.columns) == list(COLUMNS)
+    assert len(table) == len(grasps.energy) and set(table["plan_key"]) == {plan_key}
+    assert table["simulate_key"].notna().all() and table["sim_passed"].notna().all()
+    card = (out / "README.md").read_text()
+    assert all(f"`{c}`" in card for c in COLUMNS) and "CC BY 4.0" in card
+
+    # Rebuild from the export alone: the hand folder, its joint order, the row's joints and palm pose.
+    hand = HandModel.load(out / "hands" / grasps.hand_name / "grasp.yaml")
+    order = json.loads((out / "hands" / grasps.hand_name / "joint_order.json").read_text())
+    assert order["joints"] == hand.joint_names
+    original = HandModel.load(compose(["+hand=shadow"])["hand"]["metadata"])
+    for i, row in table.iterrows():
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, np.asarray(row["palm_quat_wxyz"], dtype=np.float64))
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.reshape(3, 3), row["palm_position"]
+        pads = hand.pads(torch.tensor(np.asarray(row["joints"])), T_world_palm=torch.tensor(T)).position
+        expected = original.pads(torch.tensor(grasps.joints[i]), T_world_palm=torch.tensor(grasps.T_object_palm[i]))
+        np.testing.assert_allclose(pads.numpy(), expected.position.numpy(), atol=1e-9)
+        assert row["energy"] == pytest.approx(float(grasps.energy[i]))
+        assert row["functional_ok"] == bool(grasps.functional_ok[i])
+
+    # The object's mesh and spec: the functional point lies on the exported mesh.
+    mesh = trimesh.load(out / "objects" / "remote" / "mesh.stl")
+    spec = json.loads((out / "objects" / "remote" / "spec.json").read_text())
+    _, dist, _ = trimesh.proximity.closest_point(mesh, np.asarray([spec["functional_point"]]))
+    assert dist[0] < 2e-3
+
+
+def test_posed_scene_glb_and_mjcf(filled, tmp_path: Path) -> None:
+    store, grasps, plan_key = filled
+    i = grasps.best_index()
+    assert main(["grasp", "--store", str(store), "--plan-key", plan_key, "--out", str(tmp_path / "g.glb")]) == 0
+    scene = trimesh.load(tmp_path / "g.glb")
+    assert "object_remote" in scene.geometry and sum(k.startswith("hand_") for k in scene.geometry) >= 10
+    assert main(["grasp", "--store", str(store), "--plan-key", plan_key, "--out", str(tmp_path / "g.xml")]) == 0
+    model = mujoco.MjModel.from_xml_path(str(tmp_path / "g.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    mujoco.mj_kinematics(model, data)
+    # The MJCF's keyframe puts the hand where the planner did: compare the palm body's pose (to the
+    # precision of MJCF text, about 7 significant digits).
+    hand = HandModel.load(compose(["+hand=shadow"])["hand"]["metadata"])
+    palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"hand_{hand.meta.palm.body}")
+    np.testing.assert_allclose(data.xpos[palm], grasps.T_object_palm[i][:3, 3], atol=1e-6)
+    np.testing.assert_allclose(data.xmat[palm].reshape(3, 3), grasps.T_object_palm[i][:3, :3], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--tag", "nope"], "has no tag 'nope'"),
+        (["--snapshot", "ABCDEFGHIJKLMNOPQRST"], "has no snapshot 'ABCDEFGHIJKLMNOPQRST'"),
+    ],
+)
+def test_missing_snapshot_or_tag_is_one_line_and_writes_nothing(filled, tmp_path: Path, args, needle) -> None:
+    store, _, _ = filled
+    before = [s for s, _ in ArtifactStore(store).history()]
+    out = tmp_path / "dataset"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(store), "--out", str(out), *args],
+        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists() and not any(tmp_path.iterdir())
+    assert [s for s, _ in ArtifactStore(store).history()] == before

@@ -1,0 +1,413 @@
+"""The plan stage (stages/plan.py): search space, legality, finishing, errors, and planning a test object.
+
+References: scipy's rotations for the axis-angle space, the SDF grid and hand model for
+collision and contact checks (computed here independently of the planner's own batched
+path), and a box whose top face carries a button, planned from its own heatmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from conftest import run
+from scipy.spatial.transform import Rotation
+
+from pipeline.config import compose
+from pipeline.store import ArtifactStore
+from stages import cluster, plan, reach, sample
+from stages.artifacts import Grasps, Heatmap
+from stages.errors import ConfigError, StageInputError
+from stages.grasp_energy import EnergyWeights, PalmEnergyParams
+from stages.hand_model import HandModel
+from stages.object_geometry import SDFGrid
+from stages.object_model import load_object
+
+f64 = torch.float64
+
+
+def hand_of(name: str) -> HandModel:
+    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
+
+
+def default_plan_cfg() -> dict[str, Any]:
+    return dict(compose(["+object=drill", "+hand=shadow"])["plan"])
+
+
+# --- config ---------------------------------------------------------------------------------------
+
+
+def test_config_group_parses_and_paper_setting() -> None:
+    p = plan.PlanParams.from_config(default_plan_cfg())
+    assert p.weights is None and p.seed_from_reach
+    paper = plan.PlanParams.from_config({**default_plan_cfg(), "steps": 70000, "chains": 1})
+    assert paper.schedule.stride == 1.0 and paper.schedule.legal_steps == 40000
+    assert p.schedule.k_end == paper.schedule.k_end  # the default spans the paper's temperatures
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        ({"weights": {"alpha": 0.5, "beta": 0.6, "gamma": -0.1}}, "plan.weights.gamma = -0.1"),
+        ({"weights": {"alpha": 0.5, "beta": 0.2, "gamma": 0.1}}, "sum to 0.8"),
+        ({"steps": 0}, "plan.steps = 0"),
+        ({"chains": 1.5}, "plan.chains = 1.5"),
+        ({"rank": "best"}, "plan.rank = 'best'"),
+        ({"seed_from_reach": "yes"}, "plan.seed_from_reach = 'yes'"),
+        ({"temperature": 3}, "unknown key 'temperature'"),
+    ],
+)
+def test_bad_config_values(change: dict[str, Any], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.").replace("(", r"\(")):
+        plan.PlanParams.from_config({**default_plan_cfg(), **change})
+
+
+def test_hand_weights_are_the_papers() -> None:
+    p = plan.PlanParams.from_config(default_plan_cfg())
+    assert p.energy_weights(hand_of("shadow")) == EnergyWeights(0.75, 0.2, 0.05)
+    assert p.energy_weights(hand_of("barrett")) == EnergyWeights(0.6, 0.35, 0.05)
+
+
+# --- search space ---------------------------------------------------------------------------------
+
+
+def test_axis_angle_rotations_match_scipy() -> None:
+    rng = np.random.default_rng(0)
+    theta, phi, alpha = rng.uniform(0, np.pi, 50), rng.uniform(-np.pi, np.pi, 50), rng.uniform(0, np.pi, 50)
+    axis = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+    expected = Rotation.from_rotvec(axis * alpha[:, None]).as_matrix()
+    R = plan.rotation_from_axis_angle(*(torch.as_tensor(v) for v in (theta, phi, alpha)))
+    assert np.allclose(R.numpy(), expected, atol=1e-12)
+    back = plan.axis_angle_from_rotation(expected)
+    assert np.allclose(plan.rotation_from_axis_angle(*torch.as_tensor(back).unbind(-1)).numpy(), expected, atol=1e-10)
+    assert (back[:, 0] >= 0).all() and (back[:, 0] <= np.pi).all() and (back[:, 2] <= np.pi + 1e-12).all()
+
+
+def test_state_distance_is_graspits_rule() -> None:
+    a = torch.tensor([0.0, 0.0, 0.0, 0.5, 0.2, 0.3], dtype=f64)
+    b = a.clone()
+    b[0] = 0.03
+    assert float(plan.state_distance(a, b, object_radius=0.1)) == pytest.approx(0.3)
+    c = a.clone()
+    c[5] = 0.3 + 0.8  # the same axis, 0.8 rad further
+    assert float(plan.state_distance(a, c, object_radius=0.1)) == pytest.approx(0.5 * 0.8 / math.pi)
+
+
+@pytest.mark.parametrize("name", ["shadow", "barrett"])
+def test_eigengrasp_map_round_trips(name: str) -> None:
+    hand = hand_of(name)
+    gen = torch.Generator().manual_seed(1)
+    # Amplitudes small enough that no DOF reaches a limit (the map is then affine and invertible).
+    e = 0.05 * (torch.rand(100, len(hand.eigen_names), generator=gen, dtype=f64) - 0.5)
+    a = hand.dofs_from_eigen(e)
+    assert bool(((a > hand.a_lower) & (a < hand.a_upper)).all())
+    assert torch.allclose(hand.eigen_from_dofs(a), e, atol=1e-12)
+    # Each amplitude range ends where the last of its DOF reaches a limit: beyond, nothing moves.
+    lo, hi = plan.eigen_ranges(hand)
+    for k in range(len(hand.eigen_names)):
+        for end, out in ((lo[k], lo[k] - 0.5), (hi[k], hi[k] + 0.5)):
+            x0, x1 = torch.zeros(len(hand.eigen_names), dtype=f64), torch.zeros(len(hand.eigen_names), dtype=f64)
+            x0[k], x1[k] = end, out
+            assert torch.allclose(hand.dofs_from_eigen(x0), hand.dofs_from_eigen(x1))
+
+
+@pytest.mark.parametrize(("name", "finger", "free"), [("shadow", "ff", True), ("shadow", "th", False), ("barrett", "f1", True)])
+def test_space_encode_decode_round_trips(name: str, finger: str, free: bool) -> None:
+    hand = hand_of(name)
+    center = np.array([0.01, -0.02, 0.05])
+    space = plan.GraspSpace.build(hand, center, finger, free)
+    gen = torch.Generator().manual_seed(2)
+    x = space.variables.uniform((64,), gen)
+    x[:, :3] *= 0.2
+    x[:, 6 : 6 + space.n_eigen] = 0.05 * (torch.rand(64, space.n_eigen, generator=gen, dtype=f64) - 0.5)
+    T, a, q = space.decode(x)
+    assert torch.allclose(q, hand.joints_from_dofs(a))
+    assert torch.allclose(T[:, :3, 3], x[:, :3] + torch.as_tensor(center))
+    x2 = space.encode(T.numpy(), a.numpy())
+    T2, a2, _ = space.decode(x2)
+    assert torch.allclose(T2, T, atol=1e-10) and torch.allclose(a2, a, atol=1e-10)
+    if free:
+        assert space.finger_dofs == [hand.dof_names.index(n) for n in space.variables.names[6 + space.n_eigen :]
+                                     for n in [n.removeprefix("dof:")]]
+        assert "spread" not in [hand.dof_names[d] for d in space.finger_dofs]  # shared DOF stay eigengrasp-driven
+
+
+# --- legality ------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def box_case() -> dict[str, Any]:
+    """A 4.5 x 4.5 x 14 cm box whose top face carries a button (the functional part), pressed down by the index."""
+    return make_box_case(Path(__import__("tempfile").mkdtemp()) / "tall_box.stl")
+
+
+BUTTON = {"box": {"center": [0.0, 0.0, 0.07], "half_extents": [0.008, 0.008, 0.003]}}
+
+
+def box_spec(mesh: Path) -> dict[str, Any]:
+    return {
+        "name": "button_box",
+        "mesh": {"source": "file", "path": str(mesh), "scale": 1.0},
+        "functional_part": BUTTON,
+        "function_direction": [0.0, 0.0, -1.0],
+        "functional_point": [0.0, 0.0, 0.07],
+        "functional_finger": "index",
+        "mass": 0.3,
+        "friction": 0.6,
+    }
+
+
+def make_box_case(path: Path) -> dict[str, Any]:
+    box = trimesh.creation.box([0.045, 0.045, 0.14])
+    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.006)
+    trimesh.Trimesh(v, f).export(path)
+    obj = load_object(box_spec(path))
+    hand = hand_of("shadow")
+    samples = sample.run(sample.SampleParams(points=400, surface_samples=12000, sdf_spacing=0.0025), obj, seed=0)
+    finger = reach.resolve_functional_finger(hand, obj)
+    reach_map = reach.run(reach.ReachParams(trials=48), samples, obj, hand, finger, seed=0)
+    heatmap = cluster.run(cluster.ClusterParams(), reach_map, samples, obj)
+    return {"path": path, "obj": obj, "hand": hand, "samples": samples, "finger": finger, "reach": reach_map,
+            "heatmap": heatmap}
+
+
+def test_collider_matches_the_sdf_grid(box_case: dict[str, Any]) -> None:
+    hand, samples = box_case["hand"], box_case["samples"]
+    energy = plan.GraspEnergy(hand, samples, box_case["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
+                              PalmEnergyParams(), self_collision=True)
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    gen = torch.Generator().manual_seed(3)
+    x = (torch.rand(2000, 3, generator=gen, dtype=f64) - 0.5) * torch.tensor([0.1, 0.1, 0.2], dtype=f64)
+    assert torch.allclose(energy.collider.distance(x), grid(x)[0], atol=1e-9)
+    # Penetration of whole hands, from placements on the box with random postures.
+    space = plan.GraspSpace.build(hand, np.zeros(3), "ff", True)
+    states = plan.start_states(space, plan.PlanParams(seed_from_reach=False), samples, box_case["reach"],
+                               box_case["heatmap"].point_refined, 64, gen)
+    states[:, 6:] = space.variables.uniform((64,), gen)[:, 6:]
+    T, _, q = space.decode(states)
+    d, _ = grid(hand.spheres(q, T))
+    expected = (hand.sphere_radius - d).amax(-1)
+    terms = energy(q, T)
+    assert torch.allclose(terms.penetration, expected, atol=1e-9)
+    assert 0 < int((expected > 0.0015).sum()) < 64  # some placements collide, some do not
+
+
+def test_self_collision_between_fingers() -> None:
+    hand = hand_of("shadow")
+    energy_terms = []
+    for spread in (0.0, -0.349):
+        a = torch.clamp(torch.zeros(hand.n_dof, dtype=f64), hand.a_lower, hand.a_upper)
+        a[hand.dof_names.index("FFJ4")] = -spread  # index toward the middle finger
+        a[hand.dof_names.index("MFJ4")] = spread  # middle toward the index
+        q = hand.joints_from_dofs(a).unsqueeze(0)
+        poses = hand.forward(q, torch.eye(4, dtype=f64).unsqueeze(0))
+        samples = sample_free_space()
+        c = plan.Collider(hand, samples, self_collision=True)
+        energy_terms.append(float(c.self_overlap(poses)))
+        # Reference: brute force over every pair of spheres on different fingers.
+        centers = hand.spheres(q)[0]
+        fingers = c.finger_of_sphere
+        dist = torch.cdist(centers, centers) - (hand.sphere_radius[:, None] + hand.sphere_radius[None, :])
+        cross = (fingers[:, None] != fingers[None, :]) & (fingers[:, None] >= 0) & (fingers[None, :] >= 0)
+        brute = float((-dist[cross]).max())
+        assert energy_terms[-1] <= brute + 1e-9  # the planner checks a subset of the spheres
+        assert (energy_terms[-1] > 0) == (brute > 0.003)
+    assert energy_terms[0] <= 0 < energy_terms[1]
+
+
+def sample_free_space() -> Any:
+    """A sample-stage artifact of a tiny far-away object (the SDF grid is unused by self-collision)."""
+    from stages.artifacts import ApproachSamples
+
+    return ApproachSamples(
+        points=np.zeros((1, 3)), normals=np.tile([0.0, 0.0, 1.0], (1, 1)), faces=np.zeros(1, dtype=np.int64),
+        surface_points=np.zeros((1, 3)), surface_normals=np.tile([0.0, 0.0, 1.0], (1, 1)),
+        surface_faces=np.zeros(1, dtype=np.int64), surface_functional=np.ones(1, dtype=bool),
+        sdf_values=np.ones((2, 2, 2), dtype=np.float32), sdf_origin=np.full(3, 5.0), sdf_spacing=0.01,
+        object_name="far", object_hash="far",
+    )
+
+
+def test_annealed_states_are_never_in_collision(box_case: dict[str, Any]) -> None:
+    """The planner's own evaluation inside GraspIt's loop: every state a chain holds or keeps is legal,
+    re-checked in float64 against the SDF grid over all spheres and all finger pairs."""
+    from stages.annealing import run_chains
+
+    c = box_case
+    hand, samples = c["hand"], c["samples"]
+    hand32 = HandModel(hand.meta, dtype=torch.float32)
+    space = plan.GraspSpace.build(hand, c["obj"].mesh.bounds.mean(0), "ff", True)
+    energy32 = plan.GraspEnergy(hand32, samples, c["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
+                                PalmEnergyParams(), self_collision=True)
+    tracker = plan.FunctionalTracker(space.with_hand(hand32), "ff", c["obj"], 3)
+    tol = 0.0015
+    evaluate = plan.state_evaluator(space.with_hand(hand32), energy32, tol, tracker)
+    gen = torch.Generator().manual_seed(7)
+    x0 = plan.start_states(space, plan.PlanParams(), samples, c["reach"], c["heatmap"].point_refined, 16, gen)
+    res = run_chains(x0.float(), space.with_hand(hand32).variables, plan.PlanParams(steps=140).schedule, evaluate, gen,
+                     lambda a, b: plan.state_distance(a, b, 0.08), candidates=3)
+    assert res.accepted > 0 and res.legal_proposals < res.proposals  # some neighbours were illegal
+    kept = torch.cat([res.state[res.energy < 1e8], res.best_states[torch.isfinite(res.best_energies)]]).double()
+    T, _, q = space.decode(kept)
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    centers = hand.spheres(q, T)
+    depth = (hand.sphere_radius - grid(centers)[0]).amax(-1)
+    assert float(depth.max()) <= tol + 1e-5  # float32 planning vs this float64 check
+    fingers = plan.Collider(hand, samples, True).finger_of_sphere
+    cross = (fingers[:, None] != fingers[None, :]) & (fingers[:, None] >= 0) & (fingers[None, :] >= 0)
+    overlap = (hand.sphere_radius[:, None] + hand.sphere_radius[None, :]) - torch.cdist(centers, centers)
+    # The planner checks every other sphere of each finger link: overlaps of the full set stay small.
+    assert float(overlap[:, cross].max()) <= tol + 0.003
+
+
+def test_approach_to_contact_stops_when_the_palm_touches(box_case: dict[str, Any]) -> None:
+    hand, samples = box_case["hand"], box_case["samples"]
+    energy = plan.GraspEnergy(hand, samples, box_case["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
+                              PalmEnergyParams(), self_collision=True)
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    # The palm facing the box's -x face at the middle, 6 mm (placement standoff 2 mm + 4 mm) away,
+    # the fingers straight; and the same hand turned away from the box.
+    point, normal = np.array([[-0.0225, 0.0, -0.02]]), np.array([[-1.0, 0.0, 0.0]])
+    T = reach.palm_placements(hand, point, normal, 1, torch.Generator().manual_seed(0))[:, 0]
+    T[:, 0, 3] -= 0.004
+    away = T.clone()
+    away[:, :3, :3] = away[:, :3, :3] @ torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=f64))
+    q = hand.clamp_joints(torch.zeros(2, hand.n_joints, dtype=f64))
+    params = plan.PlanParams()
+    out = plan.approach_to_contact(hand, energy, q, torch.cat([T, away]), params)
+    palm = hand.sphere_body == hand.palm_body
+    gap0 = float((grid(hand.spheres(q[:1], T))[0] - hand.sphere_radius)[0][palm].min())
+    gap = grid(hand.spheres(q, out))[0] - hand.sphere_radius
+    moved = float(torch.linalg.norm(out[0, :3, 3] - T[0, :3, 3]))
+    assert gap0 > 0.002
+    # It stops at the first 0.5 mm step where the palm is within `touch` of the box.
+    assert gap0 - params.touch - 1e-9 <= moved <= gap0 - params.touch + plan.APPROACH_STEP + 1e-9
+    assert -params.penetration_tolerance <= float(gap[0].min()) and float(gap[0][palm].min()) <= params.touch
+    assert torch.equal(out[1], away[0])  # no palm contact within reach: the pose is kept
+
+
+def test_contacts_are_thinned_to_one_per_link_and_cell() -> None:
+    points = torch.tensor([[[0.001, 0.0, 0.0], [0.004, 0.0, 0.0], [0.001, 0.0, 0.0], [0.031, 0.0, 0.0]]], dtype=f64)
+    gap = torch.tensor([[0.0005, 0.0001, 0.0002, 0.0003]], dtype=f64)
+    body = torch.tensor([3, 3, 4, 3])
+    keep = plan.thin_contacts(points, gap, body)
+    # Spheres 0 and 1 share link 3 and a cell: the closer (1) stays; 2 is on another link, 3 in another cell.
+    assert keep.tolist() == [[False, True, True, True]]
+
+
+# --- planning the test object ----------------------------------------------------------------------
+
+SMALL = plan.PlanParams(attempts=5)  # the default planner
+
+
+@pytest.fixture(scope="module")
+def planned(box_case: dict[str, Any]) -> Grasps:
+    c = box_case
+    return plan.run(SMALL, c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"], seed=0)
+
+
+def test_planner_finds_a_functional_grasp_in_every_attempt(planned: Grasps, box_case: dict[str, Any]) -> None:
+    g = planned
+    assert g.attempt_success.tolist() == [True] * 5, g.summary()
+    first = np.nonzero(g.rank == 0)[0]
+    assert sorted(g.attempt[first].tolist()) == list(range(5))
+    # Re-check each attempt's grasp independently of the planner's metrics: the pad on the button
+    # facing down, no sphere deeper than 2 mm, contacts on the box.
+    hand, samples = box_case["hand"], box_case["samples"]
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    q, T = torch.as_tensor(g.joints[first]), torch.as_tensor(g.T_object_palm[first])
+    pads = hand.pads(q, T)
+    f = hand.finger_index("ff")
+    assert (pads.normal[:, f, 2] < -math.cos(math.radians(30))).all()
+    d_top = (pads.position[:, f, 2] - 0.07).abs()  # the pad centre over the top face
+    assert (d_top < 0.012).all()
+    depth = (hand.sphere_radius - grid(hand.spheres(q, T))[0]).amax(-1)
+    assert (depth <= 0.002 + 1e-6).all()
+    assert np.allclose(depth.numpy(), g.penetration[first], atol=1e-9)
+    assert (g.contact_count[first] >= 3).all() and (g.epsilon_holding[first] > 0).all()
+    assert "functional grasp in 5/5 attempts" in g.summary()
+
+
+def test_grasp_energies_are_recomputed_from_the_stored_state(planned: Grasps, box_case: dict[str, Any]) -> None:
+    c = box_case
+    weights = EnergyWeights(0.75, 0.2, 0.05)
+    energy = plan.GraspEnergy(c["hand"], c["samples"], c["heatmap"].point_refined, "ff", weights, PalmEnergyParams(),
+                              self_collision=True)
+    terms = energy(torch.as_tensor(planned.joints), torch.as_tensor(planned.T_object_palm))
+    assert np.allclose(terms.energy.numpy(), planned.energy, atol=1e-9)
+    assert np.allclose(terms.contact.numpy(), planned.energy_contact, atol=1e-9)
+    assert np.allclose(terms.functional.numpy(), planned.energy_functional, atol=1e-9)
+    assert np.allclose(terms.palm.numpy(), planned.energy_palm, atol=1e-9)
+    assert np.allclose(
+        planned.energy, 0.75 * planned.energy_contact + 0.2 * planned.energy_functional + 0.05 * planned.energy_palm
+    )
+
+
+def test_planner_says_so_when_no_grasp_is_functional(box_case: dict[str, Any]) -> None:
+    c = box_case
+    strict = dataclasses.replace(SMALL, attempts=1, functional_distance=1e-6, refine_functional=False)
+    g = plan.run(strict, c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"], seed=1)
+    assert not g.functional_ok.any() and not g.success.any() and not g.attempt_success.any()
+    assert "NO functional grasp found" in g.summary()
+
+
+def test_empty_refined_heatmap_names_the_stage(box_case: dict[str, Any]) -> None:
+    c = box_case
+    empty: Heatmap = dataclasses.replace(c["heatmap"], point_refined=np.zeros_like(c["heatmap"].point_refined),
+                                         region=np.zeros_like(c["heatmap"].region))
+    with pytest.raises(StageInputError, match=r"refined heatmap .* has no reachable point .* rerun stages=\[cluster\]"):
+        plan.run(SMALL, c["samples"], c["reach"], empty, c["obj"], c["hand"], c["finger"], seed=0)
+    other = dataclasses.replace(c["heatmap"], finger="mf")
+    with pytest.raises(StageInputError, match=r"rerun stages=\[cluster\]"):
+        plan.run(SMALL, c["samples"], c["reach"], other, c["obj"], c["hand"], c["finger"], seed=0)
+
+
+# --- through the pipeline ------------------------------------------------------------------------------
+
+
+def box_overrides(mesh: Path, store: Path, *extra: str) -> list[str]:
+    return [
+        "+object=custom", "+hand=shadow", f"object.mesh.path='{mesh}'",
+        "object.functional_part={box:{center:[0,0,0.07],half_extents:[0.008,0.008,0.003]}}",
+        "object.function_direction=[0,0,-1]", "object.functional_point=[0,0,0.07]",
+        "sample.points=300", "sample.surface_samples=8000", "sample.sdf_spacing=0.003", "reach.trials=32",
+        "plan.attempts=1", "plan.chains=8", "plan.steps=140", "plan.finish_k=5", f"store.path={store}", *extra,
+    ]
+
+
+def test_pipeline_plans_caches_and_stores_grasps(box_case: dict[str, Any], tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    result, lines = run(box_overrides(box_case["path"], store, "stages=[plan]"))
+    assert result.status() == {"sample": "computed", "reach": "computed", "cluster": "computed", "plan": "computed"}
+    g = result.artifacts["plan"]
+    assert isinstance(g, Grasps) and g.joint_names == box_case["hand"].joint_names
+    assert any(line.lstrip().startswith("plan") and "attempt(s) x 8 chains" in line for line in lines)
+    again, _ = run(box_overrides(box_case["path"], store, "stages=[plan]"))
+    assert again.status()["plan"] == "cached"
+    back = ArtifactStore(store).read(Grasps, again.outcomes[-1].key)
+    assert np.array_equal(back.joints, g.joints) and back.summary() == g.summary()
+    changed, _ = run(box_overrides(box_case["path"], store, "stages=[plan]", "plan.omega=0.2"))
+    assert changed.status() == {"sample": "cached", "reach": "cached", "cluster": "cached", "plan": "computed"}
+
+
+@pytest.mark.parametrize(
+    ("extra", "error", "needle"),
+    [
+        (["plan.weights={alpha:0.9,beta:0.2,gamma:0.1}"], ConfigError, "sum to 1.2"),
+        (["plan.weights={alpha:1.1,beta:-0.2,gamma:0.1}"], ConfigError, "plan.weights.beta = -0.2"),
+        (["functional_finger=pinky"], StageInputError, "functional finger 'pinky' is not a role or finger"),
+    ],
+)
+def test_bad_input_writes_nothing(
+    extra: list[str], error: type, needle: str, box_case: dict[str, Any], tmp_path: Path
+) -> None:
+    store = tmp_path / "store"
+    with pytest.raises(error, match=needle.replace(".", r"\.")):
+        run(box_overrides(box_case["path"], store, *extra))
+    assert not store.exists() or ArtifactStore(store).keys("sample") == []
