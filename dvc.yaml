@@ -20,7 +20,7 @@ stages:
       - spray_small
       - ycb_drill
       - ycb_spray
-    cmd: python -m pipeline +object=${item.object} +hand=barrett stages=[sample] outputs.figures=false outputs.recording=false
+    cmd: python -m pipeline +object=${item.object} stages=[sample] outputs.figures=false outputs.recording=false outputs.animation=false
       hydra.run.dir=outputs/dvc/sample/${item.object}
     deps:
     - stages/artifacts.py
@@ -86,7 +86,7 @@ stages:
         assets: data/hands/shadow_lite
     do:
       cmd: python -m pipeline +object=${item.object} +hand=${item.hand} stages=[reach] outputs.figures=false outputs.recording=false
-        hydra.run.dir=outputs/dvc/reach/${item.object}_${item.hand}
+        outputs.animation=false hydra.run.dir=outputs/dvc/reach/${item.object}_${item.hand}
       deps:
       - stages/artifacts.py
       - stages/errors.py
@@ -160,7 +160,7 @@ stages:
         assets: data/hands/shadow_lite
     do:
       cmd: python -m pipeline +object=${item.object} +hand=${item.hand} stages=[cluster] outputs.figures=false outputs.recording=false
-        hydra.run.dir=outputs/dvc/cluster/${item.object}_${item.hand}
+        outputs.animation=false hydra.run.dir=outputs/dvc/cluster/${item.object}_${item.hand}
       deps:
       - stages/artifacts.py
       - stages/cluster.py
@@ -234,7 +234,7 @@ stages:
         assets: data/hands/shadow_lite
     do:
       cmd: python -m pipeline +object=${item.object} +hand=${item.hand} stages=[plan] outputs.figures=false outputs.recording=false
-        hydra.run.dir=outputs/dvc/plan/${item.object}_${item.hand}
+        outputs.animation=false hydra.run.dir=outputs/dvc/plan/${item.object}_${item.hand}
       deps:
       - stages/annealing.py
       - stages/artifacts.py
@@ -315,7 +315,7 @@ stages:
         assets: data/hands/shadow_lite
     do:
       cmd: python -m pipeline +object=${item.object} +hand=${item.hand} stages=[simulate] outputs.figures=false outputs.recording=false
-        hydra.run.dir=outputs/dvc/simulate/${item.object}_${item.hand}
+        outputs.animation=false hydra.run.dir=outputs/dvc/simulate/${item.object}_${item.hand}
       deps:
       - stages/artifacts.py
       - stages/errors.py

@@ -90,15 +90,15 @@ def dvc_stages(
         spec = STAGES[name]
         by_hand = per_hand[name]
         run_dir = _run_dir(name, by_hand)
-        hand_arg = "${item.hand}" if by_hand else hands[0]
+        hand_arg = " +hand=${item.hand}" if by_hand else ""  # stages that read no hand run without one
         deps = [*stage_code(f"stages.{name}"), "conf/object/${item.object}.yaml"]
         if by_hand:
             deps += ["conf/hand/${item.hand}.yaml", "${item.assets}"]
         deps += [f"{_run_dir(i, per_hand[i])}/keys.json" for i in spec.inputs]
         body = {
             "cmd": (
-                f"python -m pipeline +object=${{item.object}} +hand={hand_arg} stages=[{name}] "
-                f"outputs.figures=false outputs.recording=false hydra.run.dir={run_dir}"
+                f"python -m pipeline +object=${{item.object}}{hand_arg} stages=[{name}] "
+                f"outputs.figures=false outputs.recording=false outputs.animation=false hydra.run.dir={run_dir}"
             ),
             "deps": deps,
             "params": [{"conf/config.yaml": list(spec.reads)}],
