@@ -49,7 +49,7 @@ from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 from stages.reach import resolve_functional_finger
 from stages.sim_protocol import DIRECTION_NAMES, GraspOutcome, GraspPlan, Rollout, simulate_grasp
-from stages.sim_scene import SceneSpec, SimScene, convex_decomposition
+from stages.sim_scene import SimScene
 from stages.simulate import (
     GraspInput,
     SimulateParams,
@@ -57,6 +57,7 @@ from stages.simulate import (
     check_actuation,
     functional_region,
     prepare_grasp,
+    scene_spec,
 )
 
 TIMELINE = "sim_time"
@@ -218,16 +219,7 @@ def capture_rollout(
     every = int(every)
     finger = resolve_functional_finger(hand, obj, finger)
     T, Q = _grasp_arrays([GraspInput(np.asarray(grasp.T_object_palm), np.asarray(grasp.joints))], obj, hand, finger)
-    parts = convex_decomposition(obj, params.decomposition(), cache_dir)
-    spec = SceneSpec(
-        hand_model_path=hand.meta.model_path,
-        joint_names=tuple(hand.joint_names),
-        palm_body=hand.meta.palm.body,
-        parts=tuple(parts),
-        mass=obj.mass,
-        friction=obj.friction,
-        timestep=params.timestep,
-    )
+    spec = scene_spec(params, obj, hand, cache_dir)
     scene = spec.build()
     check_actuation(scene, hand)
     t = np.asarray(obj.function_direction, dtype=np.float64)

@@ -410,6 +410,20 @@ def functional_region(obj: ObjectModel, tolerance: float, seed: int) -> Function
 # Running
 
 
+def scene_spec(params: SimulateParams, obj: ObjectModel, hand: HandModel, cache_dir: Path | None) -> SceneSpec:
+    """The simulation scene of ``obj`` (its convex decomposition, cached under ``cache_dir``) and ``hand``."""
+    parts = convex_decomposition(obj, params.decomposition(), cache_dir)
+    return SceneSpec(
+        hand_model_path=hand.meta.model_path,
+        joint_names=tuple(hand.joint_names),
+        palm_body=hand.meta.palm.body,
+        parts=tuple(parts),
+        mass=obj.mass,
+        friction=obj.friction,
+        timestep=params.timestep,
+    )
+
+
 def run(
     params: SimulateParams,
     grasps: Sequence[GraspInput] | GraspSet,
@@ -440,16 +454,7 @@ def run(
     planned_with = grasps.finger if isinstance(grasps, GraspSet) else None
     finger = resolve_functional_finger(hand, obj, finger if finger is not None else planned_with)
     T, Q = _grasp_arrays(grasps, obj, hand, finger)
-    parts = convex_decomposition(obj, params.decomposition(), cache_dir)
-    spec = SceneSpec(
-        hand_model_path=hand.meta.model_path,
-        joint_names=tuple(hand.joint_names),
-        palm_body=hand.meta.palm.body,
-        parts=tuple(parts),
-        mass=obj.mass,
-        friction=obj.friction,
-        timestep=params.timestep,
-    )
+    spec = scene_spec(params, obj, hand, cache_dir)
     scene = spec.build()
     check_actuation(scene, hand)
     rollout = Rollout(scene)
