@@ -14,6 +14,7 @@ Times: ``received`` fields are this process's ``time.monotonic()`` seconds;
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 import time
@@ -121,7 +122,8 @@ class RobotClient:
         self.description: dict[str, Any] = {}
         self.joint_names: list[str] = []
         self._seq: dict[str, int] = {}  # per topic: the server checks the order per topic
-        self._send_lock = threading.Lock()
+        self._send_lock = threading.Lock()  # guards the counters; each topic's put order has its own lock
+        self._topic_locks: dict[str, threading.Lock] = {}
         self._cond = threading.Condition()
         self._acks: dict[tuple[str, int], Ack] = {}
         self.rejections: list[Ack] = []
@@ -208,20 +210,35 @@ class RobotClient:
             self._seq = {}
             self.joint_names = list(desc["limits"]["joint_names"])
         self._put(self.keys.heartbeat, msgs.header(time.time()))  # the first, before any command of the session
+        # A full garbage collection of a large heap (torch, meshes) holds the GIL for hundreds of milliseconds,
+        # longer than the robot's watchdog: move what exists now out of the collector's reach.
+        gc.freeze()
         if self._heartbeat is None:
             self._heartbeat = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
             self._heartbeat.start()
         return desc
 
     # --- sending -------------------------------------------------------------------------------
+    def _topic_lock(self, topic: str) -> threading.Lock:
+        with self._send_lock:
+            return self._topic_locks.setdefault(topic, threading.Lock())
+
     def _put(self, key: str, msg: Any, phase: str = "", motion: str = "") -> int:
+        import zenoh
+
         if self.token is None:
             raise LinkError("no session: call open_session() first")
         topic = self.keys.topic(key)
-        with self._send_lock:
-            seq = self._seq[topic] = self._seq.get(topic, 0) + 1
+        urgent = topic == "heartbeat"  # its own priority queue: never stuck behind a backlog of commands
+        with self._topic_lock(topic):
+            with self._send_lock:
+                seq = self._seq[topic] = self._seq.get(topic, 0) + 1
             env = msgs.Envelope(self.token, seq, phase, motion)
-            self.session.put(key, msgs.encode(msg), attachment=env.encode())
+            self.session.put(
+                key, msgs.encode(msg), attachment=env.encode(), express=urgent,
+                priority=zenoh.Priority.REAL_TIME if urgent else zenoh.Priority.DATA,
+                congestion_control=zenoh.CongestionControl.DROP if urgent else zenoh.CongestionControl.BLOCK,
+            )
             return seq
 
     def send_raw(
@@ -234,8 +251,9 @@ class RobotClient:
         """
         import zenoh
 
-        with self._send_lock:
-            seq = self._seq[topic] = self._seq.get(topic, 0) + 1
+        with self._topic_lock(topic):
+            with self._send_lock:
+                seq = self._seq[topic] = self._seq.get(topic, 0) + 1
             env = msgs.Envelope(self.token or "0" * 16, seq)
             att = attachment(env) if callable(attachment) else attachment
             self.session.put(
@@ -268,8 +286,13 @@ class RobotClient:
         return self._put(self.keys.estop_clear, msgs.empty_msg())
 
     def estop(self) -> None:
-        """Engage the e-stop (no envelope: any permitted identity may stop the robot)."""
-        self.session.put(self.keys.estop, msgs.encode(msgs.bool_msg(True)))
+        """Engage the e-stop (no envelope: any permitted identity may stop the robot); real-time priority, express."""
+        import zenoh
+
+        self.session.put(
+            self.keys.estop, msgs.encode(msgs.bool_msg(True)), priority=zenoh.Priority.REAL_TIME, express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     # --- receiving -----------------------------------------------------------------------------
     def _notify(self, kind: str, sample: Any) -> None:

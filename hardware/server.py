@@ -92,8 +92,9 @@ class RobotServer:
         self.acl = acl
         self.describe = dict(describe or {})
         self.safety = SafetyLayer(limits)
-        self.lock = threading.RLock()
-        state = driver.read()
+        self.lock = threading.RLock()  # safety state and setpoints
+        self.driver_lock = threading.Lock()  # the driver is not thread-safe: the loop and status publishers share it
+        state = driver.read()  # the setpoints start where the robot is
         self.q_ref = state.q.copy()
         self.T_ref = state.T_world_palm.copy()
         self.hand: _Active | None = None
@@ -147,6 +148,7 @@ class RobotServer:
 
     # --- acks and status -----------------------------------------------------------------------
     def _ack(self, topic: str, env: msgs.Envelope | None, error: Rejected | None, extra: dict[str, Any]) -> None:
+        """Publish the reply to one message (never under the lock: a blocking put must not stall the watchdog)."""
         values: dict[str, Any] = {"seq": env.seq if env else "", "phase": env.phase if env else ""}
         values["code"] = error.code if error else "accepted"
         values.update(extra)
@@ -154,10 +156,6 @@ class RobotServer:
             msgs.ERROR if error else msgs.OK, topic, error.reason if error else "accepted", values, self.driver.name
         )
         self.pub["ack"].put(msgs.encode(msg))
-
-    def _reject(self, topic: str, exc: Rejected) -> None:
-        self.safety.rejected[exc.code] += 1
-        self._ack(topic, exc.envelope, exc, {})
 
     def status_values(self, now: float) -> dict[str, Any]:
         """The status topic's values (under the lock)."""
@@ -181,7 +179,8 @@ class RobotServer:
             values["acl_denied"] = self.acl.total()
             for user, n in sorted(self.acl.by_user().items()):
                 values[f"acl_denied_{user}"] = n
-        values.update(self.driver.diagnostics())
+        with self.driver_lock:
+            values.update(self.driver.diagnostics())
         return values
 
     def _publish_status(self, now: float) -> None:
@@ -232,54 +231,50 @@ class RobotServer:
         return sample.payload.to_bytes(), (None if att is None else att.to_bytes())
 
     def _on_hand(self, sample: Any) -> None:
-        payload, att = self._bytes(sample)
-        now = time.monotonic()
-        with self.lock:
-            self._sample(now)
-            try:
-                cmd = self.safety.hand(payload, att, self.q_ref)
-                if self.hand is not None:
-                    left = self.hand.command.path.duration - (now - self.hand.t0)
-                    raise Rejected(
-                        "busy", f"hand trajectory seq {self.hand_seq} still running ({left:.2f} s left)", cmd.envelope
-                    )
-            except Rejected as exc:
-                self._reject("hand/joint_trajectory", exc)
-                return
-            self.hand = _Active(now, cmd)
-            self.hand_seq = cmd.envelope.seq
-            self.safety.accepted += 1
-            self._update_mode()
-            self._ack("hand/joint_trajectory", cmd.envelope, None, {"duration_s": cmd.path.duration})
+        self._command(sample, "hand/joint_trajectory")
 
     def _on_wrist(self, sample: Any) -> None:
+        self._command(sample, "wrist/trajectory")
+
+    def _command(self, sample: Any, topic: str) -> None:
+        """A trajectory on ``topic``: checked, then the active path of its channel; replied to after the lock."""
         payload, att = self._bytes(sample)
         now = time.monotonic()
+        hand = topic == "hand/joint_trajectory"
         with self.lock:
             self._sample(now)
             try:
-                cmd = self.safety.wrist(payload, att, self.T_ref)
-                if self.wrist is not None:
-                    left = self.wrist.command.path.duration - (now - self.wrist.t0)
-                    raise Rejected(
-                        "busy", f"wrist trajectory seq {self.wrist_seq} still running ({left:.2f} s left)", cmd.envelope
-                    )
+                cmd: HandCommand | WristCommand = (
+                    self.safety.hand(payload, att, self.q_ref) if hand else self.safety.wrist(payload, att, self.T_ref)
+                )
+                running = self.hand if hand else self.wrist
+                if running is not None:
+                    left = running.command.path.duration - (now - running.t0)
+                    seq = self.hand_seq if hand else self.wrist_seq
+                    raise Rejected("busy", f"{topic} seq {seq} still running ({left:.2f} s left)", cmd.envelope)
             except Rejected as exc:
-                self._reject("wrist/trajectory", exc)
-                return
-            self.wrist = _Active(now, cmd)
-            self.wrist_seq = cmd.envelope.seq
-            self.safety.accepted += 1
-            self._update_mode()
-            self._ack("wrist/trajectory", cmd.envelope, None, {"duration_s": cmd.path.duration})
+                self.safety.rejected[exc.code] += 1
+                reply: tuple[msgs.Envelope | None, Rejected | None, dict[str, Any]] = (exc.envelope, exc, {})
+            else:
+                if hand:
+                    self.hand, self.hand_seq = _Active(now, cmd), cmd.envelope.seq
+                else:
+                    self.wrist, self.wrist_seq = _Active(now, cmd), cmd.envelope.seq
+                self.safety.accepted += 1
+                self._update_mode()
+                reply = (cmd.envelope, None, {"duration_s": cmd.path.duration})
+        self._ack(topic, *reply)
 
     def _on_heartbeat(self, sample: Any) -> None:
         payload, att = self._bytes(sample)
         with self.lock:
             try:
                 self.safety.heartbeat(payload, att, time.monotonic())
+                return
             except Rejected as exc:
-                self._reject("heartbeat", exc)
+                self.safety.rejected[exc.code] += 1
+                error = exc
+        self._ack("heartbeat", error.envelope, error, {})
 
     def _on_estop(self, sample: Any) -> None:
         payload, _ = self._bytes(sample)
@@ -288,12 +283,15 @@ class RobotServer:
             try:
                 self.safety.engage_estop(payload)
             except Rejected as exc:
-                self._reject("estop", exc)
-                return
-            self._hold(now)
-            self.safety.accepted += 1
-            self._ack("estop", None, None, {})
-        self._publish_status(now)
+                self.safety.rejected[exc.code] += 1
+                error: Rejected | None = exc
+            else:
+                self._hold(now)
+                self.safety.accepted += 1
+                error = None
+        self._ack("estop", None, error, {})
+        if error is None:
+            self._publish_status(now)
 
     def _on_clear(self, sample: Any) -> None:
         payload, att = self._bytes(sample)
@@ -301,11 +299,13 @@ class RobotServer:
             try:
                 env = self.safety.clear_estop(payload, att)
             except Rejected as exc:
-                self._reject("estop_clear", exc)
-                return
-            self.safety.accepted += 1
-            self._update_mode()
-            self._ack("estop_clear", env, None, {})
+                self.safety.rejected[exc.code] += 1
+                reply: tuple[msgs.Envelope | None, Rejected | None] = (exc.envelope, exc)
+            else:
+                self.safety.accepted += 1
+                self._update_mode()
+                reply = (env, None)
+        self._ack("estop_clear", *reply, {})
         self._status_now.set()
 
     def _on_session(self, query: Any) -> None:
@@ -344,15 +344,17 @@ class RobotServer:
                 self._update_mode()
                 q, T = self.q_ref.copy(), self.T_ref.copy()
                 free = self.wrist is not None and self.wrist.command.free
-            self.driver.command(q, T, free)
-            self.driver.advance(now)
+            with self.driver_lock:
+                self.driver.command(q, T, free)
+                self.driver.advance(now)
             if now >= next_state:
                 next_state += state_every * max(1, int((now - next_state) / state_every) + 1)
-                st = self.driver.read()
+                with self.driver_lock:
+                    st = self.driver.read()
+                    T_obj = self.driver.object_pose()
                 stamp = time.time()
                 self.pub["joint_states"].put(msgs.encode(msgs.joint_state(names, st.q, st.qd, st.effort, stamp)))
                 self.pub["wrist/pose"].put(msgs.encode(msgs.pose_stamped(st.T_world_palm, self.driver.frame, stamp)))
-                T_obj = self.driver.object_pose()
                 if T_obj is not None:
                     self.pub["object_pose"].put(msgs.encode(msgs.pose_stamped(T_obj, self.driver.frame, stamp)))
             if now >= next_status or self._status_now.is_set():

@@ -8,7 +8,9 @@ world frame (the tool's pose comes from the robot's ``object_pose`` topic):
 1. ``pregrasp``: a free-space move of the palm to the pre-grasp pose,
    ``pre_grasp_offset`` back along the palm's approach axis from the grasp pose,
    while the hand opens (closing DOF ``open_margin`` open of the plan);
-2. ``approach``: a straight line from the pre-grasp pose to the grasp pose;
+2. ``approach``: a straight line from the pre-grasp pose to the grasp pose (``approach_motion``
+   ``linear``), or a free-space move (``free``: the arm's planner finds the path; the twin,
+   which has none, turns contacts off for it, as the simulate stage's approach does);
 3. ``preshape``: the functional finger to its planned configuration (on the part);
 4. ``close``: the holding fingers to the plan plus ``squeeze`` (they stop on the tool:
    position servos turn the remaining error into grip force);
@@ -83,6 +85,7 @@ class ExecuteParams:
         start_twin: start a MuJoCo twin server on loopback with fresh credentials instead of connecting
             to the configured robot.
         twin_overrides: overrides of the twin server's config (conf/hardware/robot.yaml), e.g. ``safety.watchdog=0.3``.
+        approach_motion: ``linear`` or ``free`` (see the module docstring).
         pre_grasp_offset (m), open_margin (rad), squeeze (rad), lift_height (m), press_travel (m): the phases.
         joint_speed (rad/s), joint_acceleration (rad/s^2), wrist_speed (m/s), wrist_angular_speed (rad/s),
             wrist_acceleration (m/s^2), wrist_angular_acceleration (rad/s^2): nominal peaks the planner times
@@ -96,6 +99,7 @@ class ExecuteParams:
     grasp: int | None = None
     start_twin: bool = True
     twin_overrides: tuple[str, ...] = ()
+    approach_motion: str = "linear"
     pre_grasp_offset: float = 0.05
     open_margin: float = 0.3
     squeeze: float = 0.4
@@ -149,7 +153,7 @@ class ExecuteParams:
             "heartbeat_period": (0.005, 10.0),
             "press_force": (0.0, 1000.0),
         }
-        reject_unknown(cfg, set(floats) | {"grasp", "start_twin", "twin_overrides"}, p)
+        reject_unknown(cfg, set(floats) | {"grasp", "start_twin", "twin_overrides", "approach_motion"}, p)
         values: dict[str, Any] = {k: get_float(cfg, k, p, lo, hi) for k, (lo, hi) in floats.items()}
         grasp = cfg.get("grasp")
         values["grasp"] = None if grasp is None else get_int(cfg, "grasp", p, minimum=0)
@@ -161,6 +165,10 @@ class ExecuteParams:
         if not isinstance(over, Sequence) or isinstance(over, str) or not all(isinstance(o, str) for o in over):
             raise ConfigError(f"{p}.twin_overrides = {over!r}: expected a list of key=value strings")
         values["twin_overrides"] = tuple(over)
+        motion = cfg.get("approach_motion")
+        if motion not in ("linear", "free"):
+            raise ConfigError(f"{p}.approach_motion = {motion!r}: expected 'linear' or 'free'")
+        values["approach_motion"] = motion
         return cls(**values)
 
 
@@ -288,7 +296,7 @@ def plan_execution(
     T_lift = T_world_grasp.copy()
     T_lift[2, 3] += params.lift_height
 
-    touching = np.any(C[:, holding & (sign != 0)] != 0, axis=1)  # holding joints that may stop on the tool
+    touching = np.any(C[:, holding] != 0, axis=1)  # the holding fingers' joints: any may stop on the tool
     pressing = np.any(C[:, own] != 0, axis=1)
     none = np.zeros(hand.n_joints, dtype=bool)
     jp = params
@@ -300,8 +308,8 @@ def plan_execution(
     phases = (
         Phase("pregrasp", q_open, hand_time(q_now, q_open), T_pre, _wrist_time(T_world_palm_now, T_pre, jp), "free",
               none),
-        Phase("approach", None, 0.0, T_world_grasp, _wrist_time(T_pre, T_world_grasp, jp), "linear", none),
-        Phase("preshape", q_pre, hand_time(q_open, q_pre), None, 0.0, "linear", pressing),
+        Phase("approach", None, 0.0, T_world_grasp, _wrist_time(T_pre, T_world_grasp, jp), jp.approach_motion, none),
+        Phase("preshape", q_pre, hand_time(q_open, q_pre), None, 0.0, "linear", touching | pressing),
         Phase("close", q_close, hand_time(q_pre, q_close), None, 0.0, "linear", touching | pressing),
         Phase("lift", None, 0.0, T_lift, _wrist_time(T_world_grasp, T_lift, jp), "linear", touching | pressing),
         Phase("actuate", q_press, hand_time(q_close, q_press), None, 0.0, "linear", touching | pressing),
@@ -652,6 +660,10 @@ def run(
             if desc["limits"]["joint_names"] != list(hand.joint_names):
                 raise LinkError(
                     f"the robot's joints {desc['limits']['joint_names'][:4]}... are not hand {hand.name!r}'s joints"
+                )
+            if desc.get("object_hash") not in (None, obj.content_hash()):
+                raise LinkError(
+                    f"the robot's twin simulates object {desc.get('object')!r}, not {obj.name!r} (another content hash)"
                 )
             def have_state() -> bool:
                 return None not in (client.joint_state, client.wrist_pose, client.object_pose)

@@ -144,11 +144,12 @@ def setpoint_move(c: RobotClient, joint: str, delta: float) -> np.ndarray:
 def test_no_or_wrong_credentials_cannot_connect(robot: Robot) -> None:
     import zenoh
 
+    quick = LinkSettings.from_config({**robot.link.to_config(), "connect_timeout": 0.5})
     with pytest.raises(LinkError, match="credentials were refused"):
-        RobotClient(robot.link, "planner", "not-the-password").connect()
+        RobotClient(quick, "planner", "not-the-password").connect()
     with pytest.raises(LinkError):
-        RobotClient(robot.link, "nobody", "x").connect()
-    cfg = client_config(robot.link, "planner", "x", timeout=1.0)
+        RobotClient(quick, "nobody", "x").connect()
+    cfg = client_config(quick, "planner", "x")
     del cfg["transport"]
     with pytest.raises(zenoh.ZError):
         zenoh.open(zenoh_config(cfg))

@@ -1,0 +1,104 @@
+"""The execute stage's planning and the robot server's command line, without a robot (stages/execute.py,
+hardware/robot.py). Phase targets are checked against the hand's forward kinematics (an independent
+computation of where the pad and palm go), not against the planner's own formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from hardware import robot
+from pipeline.config import compose
+from stages import execute
+from stages.errors import ConfigError
+from stages.hand_model import HandModel
+
+EXECUTE_CFG = {
+    "grasp": None, "start_twin": True, "twin_overrides": [], "approach_motion": "linear", "pre_grasp_offset": 0.05,
+    "open_margin": 0.3, "squeeze": 0.4, "lift_height": 0.1, "press_travel": 0.02, "joint_speed": 1.5,
+    "joint_acceleration": 15.0, "wrist_speed": 0.25, "wrist_angular_speed": 1.0, "wrist_acceleration": 1.0,
+    "wrist_angular_acceleration": 6.0, "joint_tolerance": 0.05, "wrist_tolerance": 0.01, "wrist_angle_tolerance": 0.05,
+    "settle_speed": 0.1, "ack_timeout": 1.0, "goal_margin": 1.5, "link_timeout": 0.5, "heartbeat_period": 0.05,
+    "press_force": 1.0,
+}
+
+
+def test_params_from_config() -> None:
+    p = execute.ExecuteParams.from_config(EXECUTE_CFG)
+    assert p == execute.ExecuteParams()
+    for key, bad in (("lift_height", -1.0), ("grasp", -2), ("start_twin", "yes"), ("approach_motion", "fast")):
+        with pytest.raises(ConfigError, match=f"execute.{key}"):
+            execute.ExecuteParams.from_config({**EXECUTE_CFG, key: bad})
+    with pytest.raises(ConfigError, match="unknown key 'speed'"):
+        execute.ExecuteParams.from_config({**EXECUTE_CFG, "speed": 1.0})
+
+
+def test_phases_against_forward_kinematics() -> None:
+    hand = HandModel.load(compose(["+hand=shadow"])["hand"]["metadata"])
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
+    a = hand.eigen_origin.numpy().clip(hand.a_lower.numpy(), hand.a_upper.numpy())
+    q = hand.joints_from_dofs(t(a)).numpy()
+    T_object_palm = np.eye(4)
+    T_object_palm[:3, :3] = Rotation.from_euler("xyz", [0.4, -0.3, 1.0]).as_matrix()
+    T_object_palm[:3, 3] = [0.02, -0.05, 0.1]
+    T_world_object = np.eye(4)
+    T_world_object[:3, :3] = Rotation.from_euler("z", 0.7).as_matrix()
+    T_world_object[:3, 3] = [0.1, 0.2, 0.0]
+    T_grasp = T_world_object @ T_object_palm
+    f = hand.finger_index("ff")
+    pad = lambda qq: hand.pads(t(qq), t(T_grasp)).position[f].numpy()  # noqa: E731
+    # The function direction: where flexing the proximal joint moves the pad (finite difference), object frame.
+    j3 = hand.joint_names.index("FFJ3")
+    dq = np.zeros(hand.n_joints)
+    dq[j3] = 1e-6
+    t_world = (pad(q + dq) - pad(q)) / np.linalg.norm(pad(q + dq) - pad(q))
+    tdir = T_world_object[:3, :3].T @ t_world
+    params = execute.ExecuteParams()
+    plan = execute.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q, params)
+    ph = {p.name: p for p in plan.phases}
+    assert [p.name for p in plan.phases] == list(execute.PHASES)
+    assert np.allclose(ph["approach"].T_world_palm, T_grasp)
+    approach = T_grasp[:3, :3] @ hand.palm_approach.numpy()
+    assert np.allclose(ph["pregrasp"].T_world_palm[:3, 3], T_grasp[:3, 3] - 0.05 * approach)
+    assert np.allclose(ph["lift"].T_world_palm[:3, 3] - T_grasp[:3, 3], [0.0, 0.0, 0.1])
+    assert ph["pregrasp"].motion == "free" and ph["approach"].motion == "linear"
+    # Every target within the joint limits (the server rejects anything else).
+    lo, hi = hand.q_lower.numpy(), hand.q_upper.numpy()
+    for p in plan.phases:
+        if p.q is not None:
+            assert np.all(p.q >= lo - 1e-9) and np.all(p.q <= hi + 1e-9), p.name
+    # Actuate moves only the functional finger's joints, and its pad along t (world), by about press_travel.
+    moved = np.abs(ph["actuate"].q - ph["close"].q) > 1e-12
+    ff_joints = set(hand.finger_joints["ff"])
+    assert moved.any() and set(np.nonzero(moved)[0]) <= ff_joints
+    d = pad(ph["actuate"].q) - pad(ph["close"].q)
+    assert d @ t_world / np.linalg.norm(d) > 0.95
+    assert np.linalg.norm(d) == pytest.approx(0.02, rel=0.25)
+    # Close: the holding fingers close (their contacts move along the outward normals), the functional one stays.
+    assert np.allclose(ph["close"].q[sorted(ff_joints)], q[sorted(ff_joints)])
+    c0 = hand.contacts(t(ph["preshape"].q), t(T_grasp))
+    c1 = hand.contacts(t(ph["close"].q), t(T_grasp))
+    holding = hand.contact_finger.numpy() >= 0
+    holding &= hand.contact_finger.numpy() != f
+    along = np.einsum("kx,kx->k", (c1.position - c0.position).numpy(), c0.normal.numpy())[holding]
+    assert along.sum() > 0
+
+
+def test_robot_command_line_errors_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv, words in (
+        (["+hand=nope"], "unknown hand 'nope'"),
+        (["+hand=shadow", "driver=ros"], "driver = 'ros'"),
+        (["+hand=shadow", "driver=sim"], "give +object=<name>"),
+        (["+hand=shadow", "+object=drill", "safety.watchdog=-1"], "safety.watchdog"),
+        (["+hand=shadow", "+object=drill"], "hardware.credentials = null"),
+        (["+hand=shadow", "+object=drill", "hardware.endpoint=tcp/10.0.0.5:7447"], "not on the loopback"),
+        (["--bogus"], "unknown option '--bogus'"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            robot.main(argv)
+        err = capsys.readouterr().err.strip()
+        assert exit_info.value.code == 2 and err.startswith("error: ") and "\n" not in err and words in err, (argv, err)
+    robot.main(["--help"])
+    assert "python -m hardware.robot +hand=<name>" in capsys.readouterr().out
