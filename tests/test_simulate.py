@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from conftest import assert_artifacts_equal
 
 from stages.artifacts import SimResults
 from stages.errors import ConfigError, HandSpecError, StageInputError
@@ -43,7 +44,6 @@ from stages.simulate import (
     table_ii_markdown,
     touching_dofs,
 )
-from conftest import assert_artifacts_equal
 
 HANDS = Path(__file__).resolve().parents[1] / "data" / "hands"
 R_CYL, L_CYL = 0.03, 0.14  # m: a 6 cm thick, 14 cm long bar along x, centred on the origin
@@ -446,8 +446,9 @@ def test_grasps_of_another_object_or_hand_are_refused(
 def test_the_planners_grasps_artifact_is_read(
     bar: ObjectModel, barrett: HandModel, power_grasp: ReferenceGrasp, cache: Path
 ) -> None:
-    from stages.artifacts import Grasps
     from conftest import random_artifact
+
+    from stages.artifacts import Grasps
 
     planned = dataclasses.replace(
         random_artifact(Grasps, rows=2),
