@@ -2,9 +2,10 @@
 # +object=<name> +hand=<name> (conf/object/, conf/hand/); override any value
 # with key=value. Lengths in metres, angles in radians.
 defaults:
+  - hardware/link@hardware  # the robot link of the execute stage (conf/hardware/link.yaml, hardware/README.md)
   - _self_
 
-# Stages to run, in graph order (upstream stages are added); null = all implemented.
+# Stages to run, in graph order (upstream stages are added); null = all but execute (it drives a robot).
 stages: null
 seed: 0
 device: cpu                 # torch device of the batched stages: cpu or cuda
@@ -109,6 +110,32 @@ simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py
   max_hull_vertices: 256
   seed: 0
   workers: 1                # worker processes (results do not depend on it)
+
+execute:                    # run a planned grasp on the robot (stages/execute.py, hardware/); never cached: s, m, rad
+  grasp: null               # row of the plan's grasps (null: the first that passed simulation, else the best)
+  start_twin: true          # start a MuJoCo twin server on loopback (false: connect to the robot of `hardware`)
+  twin_overrides: []        # the twin's config (conf/hardware/robot.yaml), e.g. [safety.watchdog=0.3]
+  approach_motion: linear   # linear: straight pre-grasp -> grasp; free: the arm's planner (twin: contacts off)
+  pre_grasp_offset: 0.05
+  open_margin: 0.3          # rad the closing DOF start open from the plan
+  squeeze: 0.4              # rad beyond the plan, holding fingers
+  lift_height: 0.1
+  press_travel: 0.02        # functional fingertip along t
+  joint_speed: 1.5          # nominal peaks the trajectories are timed with (the server enforces its own)
+  joint_acceleration: 15.0
+  wrist_speed: 0.25
+  wrist_angular_speed: 1.0
+  wrist_acceleration: 1.0
+  wrist_angular_acceleration: 6.0
+  joint_tolerance: 0.05     # phase goals
+  wrist_tolerance: 0.01
+  wrist_angle_tolerance: 0.05
+  settle_speed: 0.1
+  ack_timeout: 1.0          # s for the robot's acknowledgement of each command
+  goal_margin: 1.5          # s beyond a phase's duration to reach its goal
+  link_timeout: 0.5         # s without robot state -> link lost
+  heartbeat_period: 0.05
+  press_force: 1.0          # N along t for the twin to count the press
 
 hydra:
   run:

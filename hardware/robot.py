@@ -39,12 +39,15 @@ _PROJECT_GROUP = re.compile(r"^\+{0,2}(object|hand)([.=])")
 def compose_robot(overrides: Sequence[str] = ()) -> dict[str, Any]:
     """The server's config (``conf/hardware/robot.yaml``) with ``overrides``, as plain containers."""
     from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from pipeline.config import CONF_DIR, to_plain
 
     try:
+        if GlobalHydra.instance().is_initialized():  # inside `python -m pipeline` (same config dir)
+            return to_plain(compose(config_name="hardware/robot", overrides=list(overrides)))
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             return to_plain(compose(config_name="hardware/robot", overrides=list(overrides)))
     except (HydraException, OmegaConfBaseException) as exc:

@@ -2,7 +2,8 @@
 
 Composes the Hydra config, runs the requested stages through the cache and
 prints a summary. User errors print one line and exit with status 2, before
-anything is written to the store.
+anything is written to the store; an execution the robot aborted exits with 3
+(its record is stored).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pipeline.config import available_options, to_plain
 from stages.errors import UserInputError
 
 EXIT_USER_ERROR = 2
+EXIT_EXECUTION_ABORTED = 3  # the execute stage stopped the robot on a fault (results are stored)
 _GROUP_ARG = re.compile(r"^\+{0,2}(object|hand)=(.*)$")
 
 
@@ -72,7 +74,7 @@ def hydra_main(cfg: DictConfig) -> None:
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     try:
-        run_pipeline(to_plain(cfg), run_dir=run_dir)
+        result = run_pipeline(to_plain(cfg), run_dir=run_dir)
     except UserInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         if hydra_cfg.mode == RunMode.MULTIRUN:
@@ -82,6 +84,11 @@ def hydra_main(cfg: DictConfig) -> None:
             (run_dir / JOB_ERROR_FILE).write_text(f"{exc}\n")
             return
         sys.exit(EXIT_USER_ERROR)
+    execution = result.artifacts.get("execute")
+    if execution is not None and execution.outcome == "aborted" and hydra_cfg.mode != RunMode.MULTIRUN:
+        # The robot stopped on a fault (timeout, rejected command, lost link): scripts must notice.
+        print(f"error: execution aborted: {execution.reason}", file=sys.stderr)
+        sys.exit(EXIT_EXECUTION_ABORTED)
 
 
 def main() -> None:

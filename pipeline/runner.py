@@ -66,18 +66,14 @@ class RunResult:
 
 
 def requested_stages(cfg: Mapping[str, Any]) -> list[str]:
-    """The stages to run, in graph order, with their upstream stages added."""
+    """The stages to run, in graph order, with their upstream stages added (null: every default stage)."""
     wanted = cfg.get("stages")
     if wanted is None:
-        wanted = list(STAGES)
+        wanted = [name for name, spec in STAGES.items() if spec.default]
     if isinstance(wanted, str) or not isinstance(wanted, list | tuple):
         raise ConfigError(f"stages = {wanted!r}: expected a list such as stages=[sample]")
     for name in wanted:
         if name not in STAGES:
-            if name in ORDER:
-                raise ConfigError(
-                    f"stages: {name!r} is not implemented yet: expected some of {list(STAGES)}"
-                )
             raise ConfigError(f"stages: unknown stage {name!r}: expected some of {list(STAGES)}")
     needed: set[str] = set()
     todo = list(wanted)
@@ -180,9 +176,11 @@ def run_pipeline(
             assets.update({f"hand:{n}": h for n, h in hand.asset_hashes().items()})
         inputs = {i: keys[i] for i in spec.inputs}
         key = cache_key(name, spec.artifact.SCHEMA_VERSION, key_cfg, inputs, assets)
+        if not spec.cached:  # a stage with effects in the world: every run is a new record
+            key = f"{key}_{datetime.now(UTC):%Y%m%dT%H%M%S%fZ}"
         keys[name] = key
         t0 = time.perf_counter()
-        if store.has(name, key):
+        if spec.cached and store.has(name, key):
             artifact = store.read(spec.artifact, key)
             status = "cached"
         else:
@@ -193,7 +191,7 @@ def run_pipeline(
                 bar.set_description(f"{name}: {what}")
                 bar.update(max(0, round(100 * fraction) - bar.n))
 
-            ctx = StageContext(cfg=cfg, obj=obj, hand=hand, progress=progress)
+            ctx = StageContext(cfg=cfg, obj=obj, hand=hand, progress=progress, log=log)
             try:
                 artifact = spec.compute(ctx, {i: artifacts[i] for i in spec.inputs})
             finally:
@@ -234,9 +232,24 @@ def run_pipeline(
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "summary.md").write_text("\n".join(summary_markdown(result, obj, hand)) + "\n")
         (run_dir / "summary.json").write_text(json.dumps(summary_record(result, obj, hand), indent=1) + "\n")
-        # Deterministic receipt (no timings): DVC tracks it, so a stage reruns downstream only when a key changed.
-        (run_dir / "keys.json").write_text(json.dumps({o.name: o.key for o in result.outcomes}, indent=1) + "\n")
+        # Deterministic receipt (no timings, no execution records): DVC tracks it, so a stage reruns
+        # downstream only when a key changed.
+        cached = {o.name: o.key for o in result.outcomes if STAGES[o.name].cached}
+        (run_dir / "keys.json").write_text(json.dumps(cached, indent=1) + "\n")
+        if "execute" in artifacts:
+            log(f"execution log {write_execution_log(run_dir, artifacts['execute'])}")
     return result
+
+
+#: The execute stage's command and state log in the run folder (JSON lines, see ExecutionResult.log_lines).
+EXECUTION_LOG = "execute_log.jsonl"
+
+
+def write_execution_log(run_dir: Path, result: Any) -> Path:
+    """Write the execution's command and state log (one JSON object per line) into the run folder."""
+    path = run_dir / EXECUTION_LOG
+    path.write_text("".join(line + "\n" for line in result.log_lines()))
+    return path
 
 
 def write_views(

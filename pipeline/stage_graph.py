@@ -3,18 +3,21 @@
 Stage order follows the paper: sample -> reach -> cluster -> plan -> simulate ->
 execute. Each entry names the config subtrees and assets the stage reads (they
 enter its cache key), its upstream stages, and an adapter that calls the pure
-stage function. Stages not yet implemented are listed in ``PLANNED`` so the
-error for them says so.
+stage function. ``execute`` drives a robot: it is never read from the cache
+(each run is a new record in the store) and runs only when asked for.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from stages import cluster, plan, reach, sample, simulate
+import numpy as np
+
+from stages import cluster, execute, plan, reach, sample, simulate
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
@@ -26,15 +29,17 @@ ORDER = ("sample", "reach", "cluster", "plan", "simulate", "execute")
 
 @dataclass
 class StageContext:
-    """What a stage adapter may use: the plain config, the object, the hand and a progress callback.
+    """What a stage adapter may use: the plain config, the object, the hand, a progress callback and a log.
 
-    ``hand`` is None only when no requested stage reads the hand (the runner checks).
+    ``hand`` is None only when no requested stage reads the hand (the runner checks). ``log`` takes
+    lines a stage reports as it goes (the execute stage's phases).
     """
 
     cfg: Mapping[str, Any]
     obj: ObjectModel
     hand: HandModel | None
     progress: Callable[[float, str], None]
+    log: Callable[[str], None] = print
 
     def require_hand(self) -> HandModel:
         assert self.hand is not None, "the runner loads the hand for every stage that reads it"
@@ -59,6 +64,9 @@ class StageSpec:
             return value is ignored).
         preflight: checks that need the object and hand (e.g. the functional finger), run
             for every requested stage before any stage computes, so bad input writes nothing.
+        cached: a stored result with the same key is reused. False for a stage with effects in the
+            world (execute): it runs every time and each run is stored under its own key.
+        default: run when ``stages`` is null.
     """
 
     name: str
@@ -70,6 +78,8 @@ class StageSpec:
     compute: Callable[[StageContext, Mapping[str, Any]], Any]
     validate: Callable[[Mapping[str, Any]], object]
     preflight: Callable[[StageContext], object] = lambda ctx: None
+    cached: bool = True
+    default: bool = True
 
 
 def _validate_sample(cfg: Mapping[str, Any]) -> None:
@@ -131,6 +141,51 @@ def _simulate(ctx: StageContext, inputs: Mapping[str, Any]) -> SimResults:
                         ctx.progress)
 
 
+def twin_overrides(cfg: Mapping[str, Any]) -> tuple[str, ...]:
+    """The execute stage's twin overrides, with the twin's decompositions cached beside the store."""
+    overrides = tuple((cfg.get("execute") or {}).get("twin_overrides") or ())
+    if any(o.split("=", 1)[0].lstrip("+") == "twin.cache_dir" for o in overrides):
+        return overrides
+    return (f"twin.cache_dir={decomposition_cache(cfg)}", *overrides)
+
+
+def execute_grasp(
+    params: execute.ExecuteParams, results: SimResults, grasps: Grasps, log: Callable[[str], None]
+) -> int:
+    """The row to execute: ``execute.grasp``, else the first grasp that passed simulation, else the planner's best."""
+    if params.grasp is not None:
+        return execute.select_grasp(grasps, params.grasp)
+    passed = np.flatnonzero(np.asarray(results.passed, dtype=bool))
+    if len(passed):
+        return int(passed[0])
+    best = execute.select_grasp(grasps, None)
+    log(f"  warning: no planned grasp passed simulation; executing the planner's best (row {best})")
+    return best
+
+
+def _validate_execute(cfg: Mapping[str, Any]) -> None:
+    from hardware.link import LinkSettings
+
+    params = execute.ExecuteParams.from_config(cfg["execute"])
+    link = LinkSettings.from_config(cfg["hardware"])
+    if not params.start_twin and link.planner_secret is None:
+        raise ConfigError(
+            "execute.start_twin = false and hardware.planner_secret = null: give the file with the planner's "
+            "user:password (hardware/README.md)"
+        )
+
+
+def _execute(ctx: StageContext, inputs: Mapping[str, Any]) -> execute.ExecutionResult:
+    params = execute.ExecuteParams.from_config(ctx.cfg["execute"])
+    grasps = inputs["plan"]
+    row = execute_grasp(params, inputs["simulate"], grasps, ctx.log)
+    params = dataclasses.replace(params, grasp=row, twin_overrides=twin_overrides(ctx.cfg))
+    return execute.run(
+        params, ctx.cfg["hardware"], grasps, ctx.obj, ctx.require_hand(), ctx.cfg["hand"], ctx.cfg["object"],
+        grasps.finger, ctx.log,
+    )
+
+
 STAGES: dict[str, StageSpec] = {
     "sample": StageSpec(
         name="sample",
@@ -183,5 +238,17 @@ STAGES: dict[str, StageSpec] = {
         inputs=("plan",),
         compute=_simulate,
         validate=lambda cfg: simulate.SimulateParams.from_config(cfg["simulate"]),
+    ),
+    "execute": StageSpec(
+        name="execute",
+        artifact=execute.ExecutionResult,
+        reads=("execute", "hardware"),
+        object_facets=("geometry", "finger", "physics"),
+        reads_hand=True,
+        inputs=("plan", "simulate"),
+        compute=_execute,
+        validate=_validate_execute,
+        cached=False,
+        default=False,
     ),
 }

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import typing
 from collections.abc import Mapping
@@ -53,6 +54,8 @@ def save_artifact(group: zarr.Group, artifact: Any) -> None:
         value = getattr(artifact, field.name)
         if isinstance(value, np.ndarray):
             group.create_array(field.name, data=np.ascontiguousarray(value), overwrite=True)
+        elif isinstance(value, float) and not math.isfinite(value):
+            attrs[field.name] = repr(value)  # 'nan', 'inf': JSON (zarr attributes) has no such numbers
         else:
             attrs[field.name] = value
     group.attrs.update({"fields": attrs, "artifact": type(artifact).__name__})
@@ -69,6 +72,8 @@ def load_artifact(group: zarr.Group, cls: type[A]) -> A:
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         if hints[field.name] is np.ndarray:
             values[field.name] = np.asarray(group[field.name][...])
+        elif hints[field.name] is float and isinstance(attrs[field.name], str):
+            values[field.name] = float(attrs[field.name])
         else:
             values[field.name] = attrs[field.name]
     return cls(**values)

@@ -160,7 +160,8 @@ def assert_artifacts_equal(a: Any, b: Any) -> None:
             assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{field.name}: values differ"
         else:
             assert type(y) is type(x), f"{field.name}: {type(y).__name__} != {type(x).__name__}"
-            assert y == x, f"{field.name}: {y!r} != {x!r}"
+            both_nan = isinstance(x, float) and x != x and y != y
+            assert both_nan or y == x, f"{field.name}: {y!r} != {x!r}"
 
 
 # ----------------------------------------------------------------------------------------------

@@ -150,7 +150,10 @@ CLI_ERRORS: dict[str, tuple[Callable[[Path, dict[str, Path]], list[str]], str]] 
         lambda s, m: ["object=drill", "+hand=shadow", f"store.path={s}"],
         "write +object=drill",
     ),
-    "stage-not-implemented": (lambda s, m: overrides(s, "stages=[execute]"), "'execute' is not implemented"),
+    "execute-motion": (
+        lambda s, m: overrides(s, "stages=[execute]", "execute.approach_motion=teleport"),
+        "execute.approach_motion = 'teleport'",
+    ),
     "points-not-an-integer": (lambda s, m: overrides(s, "sample.points=abc"), "sample.points = 'abc'"),
     "seed-not-an-integer": (lambda s, m: overrides(s, "seed=abc"), "seed = 'abc'"),
     "custom-unset": (lambda s, m: overrides(s, obj="custom"), "object.mesh.path is not set"),
@@ -204,7 +207,9 @@ def test_cli_user_error(case: str, cli_errors: dict, filled_store: Path) -> None
 # (id, overrides after the small ycb_drill run's, error type, text the message must contain)
 CONFIG_ERRORS = [
     ("unknown-stage", ["stages=[nosuch]"], ConfigError, "unknown stage 'nosuch'"),
-    ("stage-not-implemented", ["stages=[execute]"], ConfigError, "'execute' is not implemented yet"),
+    ("execute-no-secret", ["stages=[execute]", "execute.start_twin=false"], ConfigError, "hardware.planner_secret = null"),
+    ("execute-endpoint-off-loopback", ["stages=[execute]", "hardware.endpoint=tcp/10.0.0.2:7447"], ConfigError,
+     "hardware.endpoint"),
     ("stages-not-a-list", ["stages=sample"], ConfigError, "stages = 'sample'"),
     ("points-zero", ["sample.points=0"], ConfigError, "sample.points = 0"),
     ("points-not-an-integer", ["sample.points=abc"], ConfigError, "sample.points = 'abc'"),

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import os
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -403,3 +405,28 @@ def test_unusable_store_path_and_branch_are_store_errors(tmp_path: Path) -> None
     ArtifactStore(tmp_path / "store")
     with pytest.raises(StoreError, match="'nosuch'"):
         ArtifactStore(tmp_path / "store", branch="nosuch")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Scalars:
+    """A tiny artifact with the scalar fields JSON cannot hold as numbers."""
+
+    STAGE: typing.ClassVar[str] = "scalars"
+    SCHEMA_VERSION: typing.ClassVar[int] = 1
+
+    nan: float
+    inf: float
+    minus_inf: float
+    finite: float
+    maybe: bool | None
+    values: np.ndarray
+
+
+def test_non_finite_scalars_round_trip(tmp_path: Path) -> None:
+    artifact = _Scalars(float("nan"), float("inf"), float("-inf"), 0.25, None, np.array([np.nan, 1.0]))
+    store = ArtifactStore(tmp_path / "store")
+    store.write(artifact, "s", PROVENANCE)
+    back = ArtifactStore(tmp_path / "store").read(_Scalars, "s")
+    assert math.isnan(back.nan) and back.inf == math.inf and back.minus_inf == -math.inf
+    assert back.finite == 0.25 and back.maybe is None
+    assert_artifacts_equal(back, artifact)
