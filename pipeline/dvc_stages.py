@@ -1,4 +1,4 @@
-"""Write ``dvc.yaml``: every implemented stage over the shipped objects x hands, with exact deps and params.
+"""Write ``dvc.yaml``: every cached stage over the shipped objects x hands, with exact deps and params.
 
 ``python -m pipeline.dvc_stages`` regenerates the committed ``dvc.yaml`` from the stage graph
 (:data:`pipeline.stage_graph.STAGES`), so the two cannot drift apart:
@@ -134,14 +134,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline.dvc_stages", description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
     parser.add_argument("--hands", nargs="+", default=None, help="hands (default: every shipped hand)")
-    parser.add_argument("--stages", nargs="+", default=None, help="stages (default: every implemented stage)")
+    parser.add_argument("--stages", nargs="+", default=None, help="stages (default: every stage but execute)")
     parser.add_argument("--skip-unreachable", action="store_true",
                         help="run the reach stage for every pair first and leave out the pairs it fails")
     parser.add_argument("-o", "--output", type=Path, default=PROJECT_ROOT / "dvc.yaml")
     args = parser.parse_args(argv)
     objects = args.objects or [o for o in available_options("object") if o != "custom"]
     hands = args.hands or available_options("hand")
-    stages = args.stages or list(STAGES)
+    stages = args.stages or [name for name, spec in STAGES.items() if spec.default]
     for group, values in (("object", objects), ("hand", hands)):
         for v in values:
             if v not in available_options(group):
@@ -150,6 +150,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for s in stages:
         if s not in STAGES:
             print(f"error: unknown or unimplemented stage {s!r}: expected some of {list(STAGES)}", file=sys.stderr)
+            return 2
+        if not STAGES[s].cached:
+            print(f"error: stage {s!r} drives a robot and is never cached: it is not a DVC stage", file=sys.stderr)
             return 2
     header = HEADER
     pairs = None

@@ -1,8 +1,8 @@
 """DVC: the generated dvc.yaml matches the stage graph, and `dvc repro` reruns only what a change touches.
 
 The repro test copies the project's tracked files into a temporary git repository, generates a
-small dvc.yaml (one object, one hand, the implemented stages) with a small sample stage, runs
-``dvc repro``, changes one cluster parameter and checks that only the cluster stage (and what
+small dvc.yaml (one object, one hand, the cached stages) with a small sample stage, runs
+``dvc repro``, changes one planner parameter and checks that only the plan stage (and what
 follows it) reruns.
 """
 
@@ -14,11 +14,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from pipeline.config import PROJECT_ROOT
-from pipeline.dvc_stages import dvc_stages, stage_code
+from pipeline.dvc_stages import dvc_stages, main, stage_code
 from pipeline.stage_graph import STAGES
+
+#: The stages DVC declares: every cached one (execute drives a robot).
+DVC_STAGES = [name for name, spec in STAGES.items() if spec.cached]
 
 
 def test_stage_code_follows_imports() -> None:
@@ -29,13 +33,13 @@ def test_stage_code_follows_imports() -> None:
 
 
 def test_generated_stages_follow_the_graph() -> None:
-    doc = dvc_stages(["drill", "remote"], ["shadow", "barrett"], list(STAGES))
+    doc = dvc_stages(["drill", "remote"], ["shadow", "barrett"], DVC_STAGES)
     stages = doc["stages"]
-    assert list(stages) == list(STAGES)
+    assert list(stages) == DVC_STAGES
     assert stages["sample"]["matrix"] == {"object": ["drill", "remote"]}  # the sample stage does not read the hand
     assert list(stages["reach"]["foreach"]) == ["drill-shadow", "drill-barrett", "remote-shadow", "remote-barrett"]
     assert stages["reach"]["foreach"]["drill-barrett"] == {"object": "drill", "hand": "barrett", "assets": "data/hands/barrett"}
-    left_out = dvc_stages(["drill", "remote"], ["shadow", "barrett"], list(STAGES), [("remote", "shadow")])["stages"]
+    left_out = dvc_stages(["drill", "remote"], ["shadow", "barrett"], DVC_STAGES, [("remote", "shadow")])["stages"]
     assert left_out["sample"]["matrix"] == {"object": ["remote"]}
     assert list(left_out["cluster"]["foreach"]) == ["remote-shadow"]
     for name, stage in stages.items():
@@ -52,8 +56,15 @@ def test_committed_dvc_yaml_is_current() -> None:
     objects = list(dict.fromkeys(o for o, _ in pairs))
     hands = list(dict.fromkeys(h for _, h in pairs))
     assert committed == dvc_stages(objects, hands, list(committed["stages"]), pairs)
-    assert list(committed["stages"]) == list(STAGES)
+    assert list(committed["stages"]) == DVC_STAGES
     assert set(objects) == {"drill", "spray", "spray_small", "aerosol", "remote", "remote_slim", "ycb_drill", "ycb_spray"}
+
+
+def test_execute_is_not_a_dvc_stage(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--objects", "remote", "--hands", "shadow", "--stages", "execute", "-o", str(tmp_path / "d.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: stage 'execute' drives a robot") and err.count("\n") == 1
+    assert not (tmp_path / "d.yaml").exists()
 
 
 def _run(cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
@@ -80,7 +91,7 @@ def test_repro_reruns_only_what_a_parameter_change_touches(tmp_path: Path) -> No
     env.update(GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t", GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
     dvc = [str(Path(sys.executable).parent / "dvc")]
     _run([sys.executable, "-m", "pipeline.dvc_stages", "--objects", "remote", "--hands", "shadow",
-          "--stages", *STAGES, "-o", str(repo / "dvc.yaml")], repo, env)
+          "--stages", *DVC_STAGES, "-o", str(repo / "dvc.yaml")], repo, env)
     _run(["git", "init", "-q"], repo, env)
     _run([*dvc, "init", "-q"], repo, env)
     _run([*dvc, "config", "core.analytics", "false"], repo, env)
@@ -88,14 +99,16 @@ def test_repro_reruns_only_what_a_parameter_change_touches(tmp_path: Path) -> No
     _run(["git", "commit", "-qm", "init"], repo, env)
 
     first = _run([*dvc, "repro"], repo, env).stdout
-    for name in STAGES:
+    for name in DVC_STAGES:
         assert f"Running stage '{name}@" in first
     assert (repo / "dvc.lock").exists()
     assert "up to date" in _run([*dvc, "status"], repo, env).stdout.lower()
 
-    cfg_path.write_text(cfg_path.read_text().replace("  min_cluster_size: 5", "  min_cluster_size: 4"))
+    # One planner parameter: the plan stage and what follows rerun, nothing upstream.
+    assert "  omega: 0.1 " in cfg_path.read_text()
+    cfg_path.write_text(cfg_path.read_text().replace("  omega: 0.1 ", "  omega: 0.2 "))
     status = _run([*dvc, "status"], repo, env).stdout
-    assert "cluster@" in status and "sample@" not in status and "reach@" not in status
+    assert "plan@" in status and all(f"{s}@" not in status for s in ("sample", "reach", "cluster"))
     second = _run([*dvc, "repro"], repo, env).stdout
-    assert "Running stage 'cluster@remote-shadow'" in second
-    assert "Running stage 'sample@" not in second and "Running stage 'reach@" not in second
+    assert "Running stage 'plan@remote-shadow'" in second and "Running stage 'simulate@remote-shadow'" in second
+    assert all(f"Running stage '{s}@" not in second for s in ("sample", "reach", "cluster"))
