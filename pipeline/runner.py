@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import os
 import platform
 import socket
 import subprocess
@@ -358,6 +359,14 @@ def summary_record(result: RunResult, obj: ObjectModel, hand: HandModel | None) 
         "store": str(result.store_path),
         "snapshot": result.snapshot,
         "stages": stages,
+        # Where and when: figures from a busy machine are not comparable with an idle one's.
+        "machine": {
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "host": socket.gethostname(),
+            "cpus": os.cpu_count(),
+            "load_average_1min": round(os.getloadavg()[0], 2),
+            "code_version": code_version(),
+        },
     }
 
 

@@ -260,6 +260,16 @@ class SimResults:
             f"{self.disturb_force:g} N disturbance {int(self.disturb_ok.sum())}; deviation {dev}; collapse {force}"
         )
 
+    def metrics(self) -> dict[str, float]:
+        """Key figures for run and sweep tables: grasps passing, simulated, and the Table II means."""
+        row = self.table_ii_row()
+        return {
+            "passed": int(np.asarray(self.passed, dtype=bool).sum()),
+            "simulated": int((~np.asarray(self.rejected, dtype=bool)).sum()),
+            "deviation_mean_cm": float(row["deviation_mean_cm"]),
+            "collapse_mean_n": float(row["collapse_mean_n"]),
+        }
+
     def table_ii_row(self) -> dict[str, str | int | float]:
         """The paper's Table II figures: success / trials, object deviation (cm) under the disturbance and
         collapse force (N), mean and std over the passing grasps (deviation over their six directions;
@@ -371,6 +381,16 @@ class Grasps:
     legal_fraction: float
     seconds_annealing: float
     seconds_per_attempt: float
+
+    def metrics(self) -> dict[str, float]:
+        """Key figures for run and sweep tables: attempts with a functional grasp, time, the best grasp's energy."""
+        i = self.best_index()
+        return {
+            "functional_attempts": int(np.asarray(self.attempt_success, dtype=bool).sum()),
+            "attempts": int(self.attempts),
+            "seconds_per_attempt": float(self.seconds_per_attempt),
+            "best_energy": float(self.energy[i]),
+        }
 
     def best_index(self) -> int:
         """Row of the grasp to show: the lowest-energy functional grasp, else the lowest-energy grasp."""

@@ -1,0 +1,87 @@
+"""The README's results block is generated from real run reports (a multirun's summary.json files)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import SMALL
+
+from pipeline.results import BEGIN, END, main, replace_between_markers, results_markdown
+from pipeline.store import ArtifactStore
+from stages.artifacts import ReachMap
+from stages.errors import UserInputError
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A real two-job sweep: remote_slim with the Shadow (reaches) and the Barrett (no functional thumb)."""
+    root = tmp_path_factory.mktemp("results")
+    store, sweep_dir = root / "store", root / "sweep"
+    cmd = [sys.executable, "-m", "pipeline", "-m", "+object=remote_slim", "+hand=shadow,barrett",
+           "stages=[cluster]", *SMALL, "sample.points=300", "reach.trials=16", f"store.path={store}",
+           f"hydra.sweep.dir={sweep_dir}", "outputs.figures=false", "outputs.recording=false"]
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
+    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr[-2000:]  # the Barrett job stops on bad input; the sweep says so
+    return store, sweep_dir
+
+
+def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
+    store_path, sweep_dir = sweep
+    md = results_markdown(sweep_dir, None, [])
+    rows = [line for line in md.splitlines() if line.startswith("| remote_slim")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    store = ArtifactStore(store_path)
+    (key,) = store.keys("reach")
+    reach = store.read(ReachMap, key)
+    assert cells[:2] == ["remote_slim", "shadow_lite"]
+    assert cells[7] == f"{100 * reach.reachable_fraction:.1f} %"
+    assert cells[5] == "-" and cells[6] == "-"  # no plan or simulate in this sweep
+    record = json.loads(next(sweep_dir.glob("*shadow*/summary.json")).read_text())
+    assert cells[3] == f"{record['stages'][1]['seconds']:.2f}"
+    stopped = [line for line in md.splitlines() if "stopped:" in line]
+    assert len(stopped) == 1 and "+hand=barrett" in stopped[0]
+    assert "runs on" in md and f"({os.cpu_count()} CPUs)" in md and "load average" in md
+
+
+def test_readme_block_is_replaced_and_nothing_else(sweep: tuple[Path, Path], tmp_path: Path) -> None:
+    _, sweep_dir = sweep
+    bench = tmp_path / "bench.txt"
+    bench.write_text("$ python benchmarks/bench_x.py --n 3\nmedian 1.5 s\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# T\n\nbefore\n{BEGIN}\nold figures\n{END}\nafter\n")
+    assert main(["--sweep", str(sweep_dir), "--bench", str(bench), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert text.startswith("# T\n\nbefore\n" + BEGIN) and text.endswith(END + "\nafter\n")
+    assert "old figures" not in text and "`python benchmarks/bench_x.py --n 3`" in text and "median 1.5 s" in text
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        ([], "nothing to report"),
+        (["--sweep", "/nonexistent/sweep"], "--sweep /nonexistent/sweep: not a folder"),
+        (["--bench", "/nonexistent.txt"], "--bench /nonexistent.txt: no such file"),
+    ],
+)
+def test_bad_input_is_one_line(argv: list[str], words: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and words in err
+
+
+def test_bench_without_its_command_and_readme_without_markers_are_refused(tmp_path: Path) -> None:
+    bench = tmp_path / "b.txt"
+    bench.write_text("median 1.5 s\n")
+    with pytest.raises(UserInputError, match="first line to be the command"):
+        results_markdown(None, None, [bench])
+    with pytest.raises(UserInputError, match="expected one"):
+        replace_between_markers("no markers", "x", "README.md")
