@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import resource
+import shlex
+import sys
 import time
 
 import torch
@@ -47,6 +49,7 @@ def main() -> None:
     parser.add_argument("--paper-attempts", type=int, default=5)
     parser.add_argument("--store", default="outputs/store")
     args = parser.parse_args()
+    print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     rows = [
         "| object | hand | default: 1 attempt (s) | default: s / attempt batched | default consistency "
         "| paper setting: s / attempt | paper consistency |",

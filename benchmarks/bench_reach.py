@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import resource
+import shlex
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -70,6 +72,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--subsample", type=int, default=200, help="sequential solves timed per case")
     args = parser.parse_args()
+    print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU")
     print(f"{'object':<9} {'hand':<8} {'500x5 s':>8} {'500x64 s':>9} {'seq 500x64 s':>13} {'ratio':>7} {'reach %':>8}")
     for obj_name, hand_name in CASES:

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -101,6 +103,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
+    print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     hand = HandModel.load(HANDS / "barrett" / "grasp.yaml")
     T, q, contact = power_grasp(hand)
     params = SimulateParams()
