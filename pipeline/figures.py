@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
-from stages.artifacts import ApproachSamples, Heatmap, ReachMap  # noqa: E402
+from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults  # noqa: E402
 from stages.hand_model import HandModel  # noqa: E402
 from stages.object_model import ObjectModel  # noqa: E402
 
@@ -149,6 +149,7 @@ class PosedGeom:
         T: (4, 4) pose of the geom frame in the object frame (capsules and cylinders along its z).
         rgba: the model's colour.
         vertices, faces: the mesh in the geom frame (mesh geoms only), metres.
+        body: the MuJoCo body id of the geom in the hand's model (-1: unknown).
     """
 
     name: str
@@ -158,6 +159,7 @@ class PosedGeom:
     rgba: np.ndarray
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
+    body: int = -1
 
     def bounding_radius(self) -> float:
         """Radius (m) of a sphere about the geom origin that holds the geom."""
@@ -246,6 +248,7 @@ def posed_hand_geoms(
                 rgba=np.array(model.geom_rgba[g], dtype=np.float64),
                 vertices=vertices,
                 faces=faces,
+                body=int(model.geom_bodyid[g]),
             )
         )
     return out
@@ -382,8 +385,12 @@ def _scene(
     views: list[View],
     width: int,
     height: int,
+    hand_colors: Sequence[Sequence[float]] | None = None,
 ) -> mujoco.MjModel:
-    """Compile the figure's scene: object colour bins, functional point and t, hand geoms, cameras."""
+    """Compile the figure's scene: object colour bins, functional point and t, hand geoms, cameras.
+
+    ``hand_colors`` (one RGBA per hand geom) defaults to :data:`HAND_RGBA` for all.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = "figure"
     spec.visual.global_.offwidth = width
@@ -445,7 +452,7 @@ def _scene(
         kwargs: dict[str, object] = {
             "pos": geom.T[:3, 3].tolist(),
             "quat": _rotation_to_quat(geom.T[:3, :3]).tolist(),
-            "rgba": list(HAND_RGBA),
+            "rgba": list(HAND_RGBA if hand_colors is None else hand_colors[k]),
         }
         if geom.type == mujoco.mjtGeom.mjGEOM_MESH:
             assert geom.vertices is not None and geom.faces is not None
@@ -647,6 +654,319 @@ def render_heatmap(
     region = int(np.sum(heatmap.region))
     parts.append(f"selected cluster {heatmap.selected}: {region} points" if region else "no selected region")
     _draw_legend(draw, "   |   ".join(parts), width, band, any(g.refined for g in groups), hand_note)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# The grasp figure (the paper's Fig. 5, right column)
+
+#: The grasping hand (grey, mostly opaque) and its functional finger (orange).
+GRASP_HAND_RGBA = (0.52, 0.52, 0.56, 0.72)
+FUNCTIONAL_FINGER_RGBA = (0.96, 0.55, 0.08, 0.85)
+#: Object colour when no heatmap is given.
+PLAIN_RGBA = (*BLUE_LOW, 1.0)
+
+
+def finger_bodies(hand: HandModel, finger: str) -> set[int]:
+    """MuJoCo body ids moved by the chain of ``finger``: the body of its first joint and all below it."""
+    if finger not in hand.meta.fingers:
+        raise ValueError(
+            f"finger {finger!r} is not a finger of hand {hand.name!r}: expected one of {hand.finger_names}"
+        )
+    model = hand.mj_model
+    joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hand.meta.fingers[finger].joints[0])
+    root = int(model.jnt_bodyid[joint])
+    out = set()
+    for b in range(model.nbody):
+        a = b
+        while a > 0 and a != root:
+            a = int(model.body_parentid[a])
+        if a == root:
+            out.add(b)
+    return out
+
+
+def grasp_joint_values(hand: HandModel, grasps: Grasps, index: int) -> np.ndarray:
+    """Joint values (n_joints,), radians, of grasp row ``index`` in :attr:`HandModel.joint_names` order.
+
+    ``grasps.joints`` columns follow ``grasps.joint_names``; they are matched to the hand by name.
+
+    Raises:
+        ValueError: the grasps' joints are not the hand's.
+    """
+    if sorted(grasps.joint_names) != sorted(hand.joint_names):
+        raise ValueError(
+            f"grasps' joints {grasps.joint_names} are not the joints of hand {hand.name!r} ({hand.joint_names})"
+        )
+    row = np.asarray(grasps.joints[index], dtype=np.float64)
+    return np.array([row[grasps.joint_names.index(name)] for name in hand.joint_names])
+
+
+def grasp_views(
+    obj: ObjectModel,
+    hand_geoms: Sequence[PosedGeom],
+    functional: Sequence[bool],
+    n_views: int,
+    aspect: float,
+) -> list[View]:
+    """Cameras of the grasp figure: the functional side and the opposite side framing the object and
+    the whole hand, and (third) a close-up of the functional finger on the functional part.
+
+    Args:
+        obj: the object.
+        hand_geoms: the posed hand, object frame.
+        functional: (len(hand_geoms),) which geoms belong to the functional finger.
+        n_views: 1, 2 or 3.
+        aspect: width / height of each view.
+
+    The close-up looks across the function direction t (from the functional side, a little from
+    behind the part) so the finger's contact with the part is seen nearly edge-on; it frames the
+    functional finger and the object's surface within a quarter of the object's diagonal (at
+    least 3 cm) of the functional point. Its up is -t for a part pressed into the object's large
+    face (t along the thinnest bounding-box axis, e.g. a remote's button), else the figure's up.
+    """
+    if n_views not in (1, 2, 3):
+        raise ValueError(f"n_views = {n_views}: expected 1, 2 or 3")
+    up, directions = view_axes(obj)
+    vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
+    everything = np.concatenate([vertices, *[grasp_points_of(g) for g in hand_geoms]])
+    views = [fit_view(everything, d, up, aspect, label) for d, label in directions[: min(n_views, 2)]]
+    if n_views == 3:
+        p = np.asarray(obj.functional_point, dtype=np.float64)
+        t = np.asarray(obj.function_direction, dtype=np.float64)
+        t = t / np.linalg.norm(t)
+        # A part pressed into the object's large face (a button: t along the thin axis) is seen
+        # from the side with -t up; otherwise the figure's up is kept.
+        across = np.eye(3)[int(np.argmin(np.asarray(obj.mesh.extents)))]
+        up3 = -t if abs(float(t @ across)) > 0.7 else up
+        d = directions[0][0]
+        side = d - (d @ t) * t
+        side = d if np.linalg.norm(side) < 0.2 else side / np.linalg.norm(side)
+        d3 = side + 0.35 * up3
+        d3 = d3 / np.linalg.norm(d3)
+        radius = max(0.25 * float(np.linalg.norm(obj.mesh.extents)), 0.03)
+        near = vertices[np.linalg.norm(vertices - p, axis=1) < radius]
+        finger = [grasp_points_of(g) for g, f in zip(hand_geoms, functional, strict=True) if f]
+        points = np.concatenate([near, p[None], *finger])
+        views.append(fit_view(points, d3, up3, aspect, "functional finger, close-up"))
+    return views
+
+
+def grasp_points_of(geom: PosedGeom) -> np.ndarray:
+    """Six points (6, 3) bounding one posed geom (its centre +- its bounding radius along the axes)."""
+    return geom.T[:3, 3] + np.concatenate([np.eye(3), -np.eye(3)]) * geom.bounding_radius()
+
+
+def project(view: View, points: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Pixel coordinates (n, 2) (column, row; origin top left) of ``points`` (n, 3) in ``view``.
+
+    The pinhole model of the figures' cameras: vertical field of view :data:`FOVY`, image
+    ``width`` x ``height`` pixels; points behind the camera get NaN.
+    """
+    rel = (np.asarray(points, dtype=np.float64) - view.position) @ view.R
+    depth = -rel[:, 2]
+    f = (height / 2) / math.tan(math.radians(FOVY) / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = width / 2 + f * rel[:, 0] / depth
+        v = height / 2 - f * rel[:, 1] / depth
+    out = np.stack([u, v], axis=1)
+    out[depth <= 0] = np.nan
+    return out
+
+
+def grasp_caption(
+    obj: ObjectModel, hand: HandModel, grasps: Grasps, index: int, sim: SimResults | None = None
+) -> list[str]:
+    """The grasp figure's caption lines: what was planned, the grasp's energies and metrics, its verdict.
+
+    Energies are GraspIt's mm equivalents (:mod:`stages.grasp_energy`); the functional distance is in
+    mm and the pad angle to t in degrees; epsilon is the Ferrari-Canny metric (all contacts, and the
+    holding contacts without the functional finger).
+    """
+    i = int(index)
+    w = grasps.weights
+    weights = "/".join(f"{float(w[k]):.2f}" for k in ("alpha", "beta", "gamma") if k in w)
+    n_ok = int(np.asarray(grasps.attempt_success).sum())
+    title = (
+        f"object {obj.name}   |   hand {hand.name}   |   functional finger {grasps.finger}   |   "
+        f"grasp {i} (attempt {int(grasps.attempt[i])}, rank {int(grasps.rank[i])})"
+    )
+    metrics = (
+        f"E {grasps.energy[i]:.2f} = {weights} x (contact {grasps.energy_contact[i]:.2f}, functional "
+        f"{grasps.energy_functional[i]:.2f}, palm {grasps.energy_palm[i]:.2f})   |   functional pad "
+        f"{1000 * grasps.functional_distance[i]:.1f} mm / {math.degrees(grasps.functional_angle[i]):.0f} deg "
+        f"from the part   |   penetration {1000 * max(0.0, float(grasps.penetration[i])):.1f} mm   |   "
+        f"{int(grasps.contact_count[i])} contacts   |   epsilon {grasps.epsilon[i]:.3f} "
+        f"(holding {grasps.epsilon_holding[i]:.3f})"
+    )
+    if bool(grasps.success[i]):
+        verdict = "FUNCTIONAL GRASP (pad on the part facing t, penetration within limit, force closure)"
+    else:
+        why = []
+        if not grasps.functional_ok[i]:
+            why.append("functional pad off the part or not facing t")
+        if not grasps.force_closure[i]:
+            why.append("holding contacts without force closure")
+        if grasps.functional_ok[i] and grasps.force_closure[i]:
+            why.append("penetration over the limit")
+        verdict = f"NOT a functional grasp: {'; '.join(why)}"
+    verdict += f"   |   functional grasp in {n_ok}/{grasps.attempts} attempt(s)"
+    if sim is not None and i < len(sim.passed):
+        if bool(sim.rejected[i]):
+            verdict += "   |   simulation: rejected (initial penetration)"
+        else:
+            steps = ", ".join(
+                f"{name} {'ok' if bool(getattr(sim, f'{name}_ok')[i]) else 'failed'}"
+                for name in ("lift", "press", "disturb")
+            )
+            verdict += f"   |   simulation: {'passed' if bool(sim.passed[i]) else 'failed'} ({steps})"
+    return [title, metrics, verdict]
+
+
+def _draw_grasp_legend(
+    draw: ImageDraw.ImageDraw, lines: Sequence[str], width: int, band: int, heatmap: bool, region: bool
+) -> None:
+    """Caption lines and the colour legend in the top band (``width`` x ``band`` pixels)."""
+    rows = len(lines) + 1
+    size = max(9, int(band / (rows * 1.45)))
+    pad = max(4, size // 2)
+    y = pad // 2
+    for k, line in enumerate(lines):
+        s = size if k == 0 else max(8, int(size * 0.9))
+        font = _font(s)
+        while s > 7 and draw.textlength(line, font=font) > width - 2 * pad:  # narrow figures
+            s -= 1
+            font = _font(s)
+        draw.text((pad, y), line, fill=(0, 0, 0) if k != len(lines) - 1 else (20, 20, 120), font=font)
+        y += int(size * 1.35)
+    small = _font(max(8, int(size * 0.85)))
+    h = max(6, size - 2)
+    x = pad
+    if heatmap:
+        bar = 8 * h
+        draw.text((x, y), "heatmap 0", fill=(40, 40, 40), font=small)
+        x += int(draw.textlength("heatmap 0", font=small)) + 4
+        for i in range(bar):
+            c = color_scale(np.array([i / (bar - 1)]), BLUE_LOW, BLUE_HIGH)[0]
+            draw.line([(x + i, y + 1), (x + i, y + h)], fill=tuple(int(255 * v) for v in c))
+        x += bar + 4
+        draw.text((x, y), "1", fill=(40, 40, 40), font=small)
+        x += int(draw.textlength("1", font=small)) + 3 * pad
+    swatches = [(RED_HIGH, "selected (refined) region")] if region else []
+    swatches += [
+        (MARK_RGBA, "functional point, direction t"),
+        ((0.66, 0.66, 0.69), "hand"),
+        (FUNCTIONAL_FINGER_RGBA, "functional finger"),
+    ]
+    for rgb, text in swatches:
+        draw.rectangle([x, y + 1, x + h, y + h], fill=tuple(int(255 * v) for v in rgb[:3]))
+        x += h + 4
+        draw.text((x, y), text, fill=(40, 40, 40), font=small)
+        x += int(draw.textlength(text, font=small)) + 3 * pad
+
+
+def render_grasp(
+    obj: ObjectModel,
+    hand: HandModel,
+    grasps: Grasps,
+    path: str | Path,
+    *,
+    heatmap: Heatmap | None = None,
+    index: int | None = None,
+    sim: SimResults | None = None,
+    n_views: int = 3,
+    show_hand: bool = True,
+    width: int = 1350,
+    height: int = 560,
+) -> Path:
+    """Render one planned grasp on the object as a PNG (the paper's Fig. 5, right column).
+
+    The object coloured by the heatmap (as :func:`render_heatmap`: full heatmap blue, selected
+    region red; without ``heatmap`` plain light blue), the functional point and direction t
+    (green), and the hand posed at the grasp (palm body at ``grasps.T_object_palm[index]``,
+    joints ``grasps.joints[index]``; grey, the functional finger orange), from ``n_views``
+    views side by side: the functional side, the opposite side, and a close-up of the
+    functional finger on the part (:func:`grasp_views`). A band at the top holds the caption
+    (:func:`grasp_caption`: object, hand, energies, functional distance and angle, epsilon,
+    the functional-grasp verdict and, with ``sim``, the simulation verdict) and the legend.
+
+    Args:
+        obj: the object planned on (its mesh's vertices must match the heatmap's vertex arrays).
+        hand: the hand of ``grasps``.
+        grasps: the plan stage's result.
+        path: PNG file to write (its folder is created).
+        heatmap: the cluster stage's result the plan used (optional).
+        index: grasp row to draw; default :meth:`Grasps.best_index` (the lowest-energy
+            functional grasp, else the lowest-energy grasp).
+        sim: the simulate stage's result over the same grasps (optional), for the caption.
+        n_views: 1, 2 or 3 views.
+        show_hand: False draws the same views without the hand (for comparisons).
+        width, height: image size, pixels.
+
+    Returns:
+        The written path.
+
+    Raises:
+        ValueError: no grasps, an index out of range, grasps of another object or hand, a
+            heatmap that does not match the mesh, or a size too small.
+    """
+    n = len(np.asarray(grasps.energy))
+    if n == 0:
+        raise ValueError("grasps is empty: nothing to draw")
+    if grasps.hand_name != hand.name:
+        raise ValueError(f"grasps are of hand {grasps.hand_name!r}, not {hand.name!r}")
+    if grasps.object_name != obj.name:
+        raise ValueError(f"grasps are of object {grasps.object_name!r}, not {obj.name!r}")
+    i = grasps.best_index() if index is None else int(index)
+    if not 0 <= i < n:
+        raise ValueError(f"grasp index {index}: expected 0..{n - 1}")
+    if heatmap is not None:
+        for field in ("vertex_score", "vertex_refined"):
+            shape = np.asarray(getattr(heatmap, field)).shape
+            if shape != (len(obj.mesh.vertices),):
+                raise ValueError(
+                    f"heatmap.{field} has shape {shape}: expected ({len(obj.mesh.vertices)},), one value per "
+                    f"vertex of object {obj.name!r}"
+                )
+    if width < 300 or height < 200:
+        raise ValueError(f"figure size {width}x{height}: expected at least 300x200 pixels")
+    if n_views not in (1, 2, 3):
+        raise ValueError(f"n_views = {n_views}: expected 1, 2 or 3")
+    path = Path(path)
+    band = max(56, height // 6)
+    view_w, view_h = width // n_views, height - band
+
+    faces = np.asarray(obj.mesh.faces)
+    if heatmap is None:
+        groups = [FaceGroup(np.arange(len(faces)), PLAIN_RGBA)]
+    else:
+        groups = heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined)
+    q = grasp_joint_values(hand, grasps, i)
+    geoms = posed_hand_geoms(hand, q, np.asarray(grasps.T_object_palm[i], dtype=np.float64))
+    bodies = finger_bodies(hand, grasps.finger)
+    functional = [g.body in bodies for g in geoms]
+    views = grasp_views(obj, geoms, functional, n_views, view_w / view_h)
+    colors = [FUNCTIONAL_FINGER_RGBA if f else GRASP_HAND_RGBA for f in functional]
+    shown = geoms if show_hand else []
+    model = _scene(obj, groups, shown, None, views, view_w, view_h, hand_colors=colors if show_hand else None)
+    images = _render_views(model, len(views), view_w, view_h)
+
+    canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
+    draw = ImageDraw.Draw(canvas)
+    label_font = _font(max(9, band // 5))
+    for k, (image, view) in enumerate(zip(images, views, strict=True)):
+        canvas.paste(Image.fromarray(image), (k * view_w, band))
+        xy = (k * view_w + 6, height - band // 4 - 8)
+        draw.rectangle(draw.textbbox(xy, view.label, font=label_font), fill=(255, 255, 255))
+        draw.text(xy, view.label, fill=(90, 90, 90), font=label_font)
+        if k:
+            draw.line([(k * view_w, band), (k * view_w, height)], fill=(215, 215, 215))
+    _draw_grasp_legend(
+        draw, grasp_caption(obj, hand, grasps, i, sim), width, band, heatmap is not None,
+        any(g.refined for g in groups),
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     canvas.save(path)
     return path

@@ -17,6 +17,19 @@ Entities (object frame, metres):
   ``placement/palm/hand/{capsules,boxes,ellipsoids,cylinders,meshes}``, the hand's
   collision geoms at that placement and finger configuration; ``placement/point``, the
   approach point; ``placement/info``, a text line on the placement.
+
+With the plan stage's :class:`~stages.artifacts.Grasps` (``grasps=``):
+
+* ``plan/attempt_<a>/chain_<c>/energy``: each annealing chain's current hybrid energy (GraspIt's
+  mm equivalents) as a scalar series on the sequence timeline ``round`` (the traced annealing
+  rounds, ``Grasps.trace_round``); rounds before a chain's first legal state are left out.
+* ``object/combined``: the mesh coloured as the PNG figures (full heatmap blue, selected region red).
+* On the sequence timeline ``grasp`` (0 = :meth:`Grasps.best_index`, then the other functional
+  grasps and the rest by energy, at most :data:`MAX_GRASPS`): ``grasp/palm``, the palm body's pose;
+  under it ``grasp/palm/hand/...`` and ``grasp/palm/finger/...`` (the functional finger, orange),
+  the hand's collision geoms at the grasp's joints; ``grasp/info``, the grasp's caption
+  (:func:`pipeline.figures.grasp_caption`).
+* ``summary/plan``: the plan stage's summary.
 """
 
 from __future__ import annotations
@@ -32,15 +45,20 @@ import rerun.blueprint as rrb
 from pipeline.figures import (
     BLUE_HIGH,
     BLUE_LOW,
+    FUNCTIONAL_FINGER_RGBA,
     MARK_RGBA,
     RED_HIGH,
     RED_LOW,
     PosedGeom,
     color_scale,
+    finger_bodies,
+    grasp_caption,
+    grasp_joint_values,
     hand_joint_values,
+    heatmap_face_groups,
     posed_hand_geoms,
 )
-from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Heatmap, ReachMap
+from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 
@@ -54,6 +72,24 @@ UNREACHABLE = (0.55, 0.55, 0.55)
 OUTSIDE = (0.82, 0.82, 0.82)
 HAND_RGBA = (0.45, 0.45, 0.5, 0.6)
 TIMELINE = "point"
+#: Timeline of the annealing traces (the traced rounds) and of the best grasps (0, 1, ...).
+TRACE_TIMELINE = "round"
+GRASP_TIMELINE = "grasp"
+#: At most this many planned grasps go on the ``grasp`` timeline.
+MAX_GRASPS = 10
+
+
+def energy_entity(attempt: int, chain: int) -> str:
+    """Entity path of one annealing chain's energy series."""
+    return f"plan/attempt_{attempt}/chain_{chain}/energy"
+
+
+def grasp_order(grasps: Grasps, max_grasps: int = MAX_GRASPS) -> np.ndarray:
+    """Grasp rows to show: functional grasps by ascending energy, then the others by energy, at most
+    ``max_grasps``. The first is :meth:`Grasps.best_index`."""
+    energy = np.asarray(grasps.energy, dtype=np.float64)
+    order = np.lexsort((np.arange(len(energy)), energy, ~np.asarray(grasps.success, dtype=bool)))
+    return order[: max(0, int(max_grasps))]
 
 
 def _rgba8(rgb: np.ndarray, alpha: float = 1.0) -> np.ndarray:
@@ -84,7 +120,12 @@ def placement_order(reach: ReachMap, max_placements: int = MAX_PLACEMENTS) -> np
     return order[: max(0, int(max_placements))]
 
 
-def _log_geoms(rec: rr.RecordingStream, entity: str, geoms: list[PosedGeom]) -> None:
+def _log_geoms(
+    rec: rr.RecordingStream,
+    entity: str,
+    geoms: list[PosedGeom],
+    rgba: tuple[float, float, float, float] = HAND_RGBA,
+) -> None:
     """Log posed geoms (poses in the parent entity's frame) as rerun primitives, one entity per kind."""
     by_kind: dict[str, list[PosedGeom]] = defaultdict(list)
     kinds = {
@@ -97,7 +138,7 @@ def _log_geoms(rec: rr.RecordingStream, entity: str, geoms: list[PosedGeom]) -> 
     }
     for g in geoms:
         by_kind[kinds[mujoco.mjtGeom(g.type)]].append(g)
-    color = _rgba8(np.array(HAND_RGBA[:3]), HAND_RGBA[3])[0]
+    color = _rgba8(np.array(rgba[:3]), rgba[3])[0]
     solid = rr.components.FillMode.Solid
     for kind, items in by_kind.items():
         quats = [_quat_xyzw(g.T[:3, :3]) for g in items]
@@ -185,7 +226,9 @@ def record_heatmap(
     heatmap: Heatmap,
     hand: HandModel,
     *,
+    grasps: Grasps | None = None,
     max_placements: int = MAX_PLACEMENTS,
+    max_grasps: int = MAX_GRASPS,
     application_id: str = "funcgrasp",
 ) -> Path:
     """Write a rerun recording of the approach heatmap and the palm placements.
@@ -197,7 +240,9 @@ def record_heatmap(
     each placement: the palm body's pose and axes and the hand's collision geoms at that
     palm pose and the point's finger configuration (other joints at 0, clamped to their
     range). Only the best ``max_placements`` (default 200) reachable points are placed,
-    which keeps files at a few MB.
+    which keeps files at a few MB. With ``grasps`` (the plan stage's result on the same object
+    and hand), also each annealing chain's energy over the rounds and the best ``max_grasps``
+    grasps posed on the object (see the module docstring for the entities).
 
     Args:
         path: the .rrd file to write (its folder is created; nothing else is written).
@@ -206,14 +251,16 @@ def record_heatmap(
         reach: reach result over the same N points.
         heatmap: cluster result over the same N points.
         hand: the hand of ``reach``.
+        grasps: the plan stage's result (optional).
         max_placements: most placements on the timeline.
+        max_grasps: most grasps on the ``grasp`` timeline.
         application_id: rerun application id.
 
     Returns:
         The written path.
 
     Raises:
-        ValueError: the inputs' sizes disagree.
+        ValueError: the inputs' sizes disagree, or ``grasps`` are of another object or hand.
     """
     n = len(samples.points)
     for name, arr in (("reach.reachable", reach.reachable), ("heatmap.point_score", heatmap.point_score)):
@@ -224,33 +271,128 @@ def record_heatmap(
         shape = np.asarray(getattr(heatmap, name)).shape
         if shape != (n_vertices,):
             raise ValueError(f"heatmap.{name} has shape {shape}: expected ({n_vertices},), one per mesh vertex")
+    if grasps is not None:
+        if grasps.hand_name != hand.name or grasps.object_name != obj.name:
+            raise ValueError(
+                f"grasps are of {grasps.object_name!r} x {grasps.hand_name!r}: expected {obj.name!r} x {hand.name!r}"
+            )
+        trace = np.asarray(grasps.trace_energy)
+        if trace.ndim != 3 or trace.shape[2] != len(grasps.trace_round):
+            raise ValueError(
+                f"grasps.trace_energy has shape {trace.shape}: expected (attempts, chains, "
+                f"{len(grasps.trace_round)}), one value per traced round"
+            )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
     rec = rr.RecordingStream(application_id=application_id)
-    # The two object copies overlap: each 3D view shows one of them.
-    blueprint = rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="/", contents=["+ /**", "- /object/refined"], name="heatmap and placements"),
-            rrb.Spatial3DView(
-                origin="/",
-                contents=["+ /object/**", "- /object/heatmap", "+ /placement/**"],
-                name="refined region",
-            ),
-            rrb.Vertical(
-                rrb.TextLogView(origin="/summary", name="summary"),
-                rrb.TextLogView(origin="/placement", name="placement"),
-            ),
-            column_shares=[2, 2, 1],
-        )
-    )
-    rec.save(path, default_blueprint=blueprint)
+    rec.save(path, default_blueprint=_blueprint(grasps is not None))
     try:
         _log_all(rec, obj, samples, reach, heatmap, hand, max_placements)
+        if grasps is not None:
+            _log_plan(rec, obj, hand, heatmap, grasps, max_grasps)
         rec.flush()
     finally:
         rec.disconnect()
     return path
+
+
+def _blueprint(with_plan: bool) -> rrb.Blueprint:
+    """The viewer layout: the object copies overlap, so each 3D view shows one of them."""
+    heatmap_view = rrb.Spatial3DView(
+        origin="/",
+        contents=["+ /**", "- /object/refined", "- /object/combined", "- /grasp/**", "- /plan/**"],
+        name="heatmap and placements",
+    )
+    refined_view = rrb.Spatial3DView(
+        origin="/",
+        contents=["+ /object/**", "- /object/heatmap", "- /object/combined", "+ /placement/**"],
+        name="refined region",
+    )
+    if not with_plan:
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                heatmap_view,
+                refined_view,
+                rrb.Vertical(
+                    rrb.TextLogView(origin="/summary", name="summary"),
+                    rrb.TextLogView(origin="/placement", name="placement"),
+                ),
+                column_shares=[2, 2, 1],
+            )
+        )
+    grasp_view = rrb.Spatial3DView(
+        origin="/",
+        contents=["+ /object/**", "- /object/heatmap", "- /object/refined", "+ /grasp/**"],
+        name="best grasps (timeline 'grasp')",
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(heatmap_view, refined_view),
+            grasp_view,
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/plan", name="annealing energy (timeline 'round')"),
+                rrb.TextLogView(origin="/summary", name="summary"),
+                rrb.TextLogView(origin="/placement", name="placement"),
+                rrb.TextLogView(origin="/grasp", name="grasp"),
+            ),
+            column_shares=[2, 2, 1.5],
+        )
+    )
+
+
+def _log_plan(
+    rec: rr.RecordingStream,
+    obj: ObjectModel,
+    hand: HandModel,
+    heatmap: Heatmap,
+    grasps: Grasps,
+    max_grasps: int,
+) -> None:
+    """Annealing traces, the combined heatmap mesh and the best grasps (see the module docstring)."""
+    mesh = obj.mesh
+    # The object as in the PNG figures: the face colours of heatmap_face_groups, on split faces.
+    faces = np.asarray(mesh.faces)
+    vertices = np.asarray(mesh.vertices, dtype=np.float32)[faces.ravel()]
+    colors = np.zeros((len(faces), 4), dtype=np.uint8)
+    for group in heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined):
+        colors[group.faces] = _rgba8(np.array(group.rgba[:3]))[0]
+    rec.log(
+        "object/combined",
+        rr.Mesh3D(
+            vertex_positions=vertices,
+            triangle_indices=np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3),
+            vertex_colors=np.repeat(colors, 3, axis=0),
+        ),
+        static=True,
+    )
+    rec.log("summary/plan", rr.TextLog(grasps.summary(), level="INFO"), static=True)
+
+    trace = np.asarray(grasps.trace_energy, dtype=np.float64)
+    rounds = np.asarray(grasps.trace_round, dtype=np.int64)
+    for a in range(trace.shape[0]):
+        for c in range(trace.shape[1]):
+            entity = energy_entity(a, c)
+            rec.log(entity, rr.SeriesLines(names=f"attempt {a} chain {c}"), static=True)
+            ok = np.isfinite(trace[a, c])
+            if ok.any():
+                rec.send_columns(
+                    entity,
+                    indexes=[rr.TimeColumn(TRACE_TIMELINE, sequence=rounds[ok])],
+                    columns=rr.Scalars.columns(scalars=trace[a, c, ok]),
+                )
+
+    diag = float(np.linalg.norm(mesh.extents))
+    axes = rr.TransformAxes3D(axis_length=0.1 * diag)
+    bodies = finger_bodies(hand, grasps.finger)
+    for k, i in enumerate(grasp_order(grasps, max_grasps)):
+        rec.set_time(GRASP_TIMELINE, sequence=k)
+        T = np.asarray(grasps.T_object_palm[i], dtype=np.float64)
+        rec.log("grasp/palm", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), axes)
+        geoms = posed_hand_geoms(hand, grasp_joint_values(hand, grasps, int(i)), np.eye(4))
+        _log_geoms(rec, "grasp/palm/hand", [g for g in geoms if g.body not in bodies])
+        _log_geoms(rec, "grasp/palm/finger", [g for g in geoms if g.body in bodies], FUNCTIONAL_FINGER_RGBA)
+        rec.log("grasp/info", rr.TextLog("; ".join(grasp_caption(obj, hand, grasps, int(i)))))
 
 
 def _log_all(

@@ -261,8 +261,9 @@ def write_views(
     artifacts: Mapping[str, Any],
     cfg: Mapping[str, Any] | None = None,
 ) -> list[str]:
-    """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result, and with a simulate
-    result the shown grasp's rollout (.rrd and GIF), in the run folder.
+    """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result; with a plan result
+    the best grasp's figure (``grasp_<object>_<hand>.png``) and, in the recording, the annealing traces
+    and the best grasps; with a simulate result the shown grasp's rollout (.rrd and GIF), in the run folder.
 
     Results are committed before this runs, so a failure here (e.g. no EGL) is reported and loses nothing.
     """
@@ -271,8 +272,9 @@ def write_views(
     lines: list[str] = []
     run_dir.mkdir(parents=True, exist_ok=True)
     stem = f"heatmap_{obj.name}_{hand.name}"
+    grasps = artifacts.get("plan")
     if outputs.get("figures", True):
-        from pipeline.figures import render_heatmap
+        from pipeline.figures import render_grasp, render_heatmap
 
         try:
             path = render_heatmap(
@@ -282,13 +284,26 @@ def write_views(
             lines.append(f"figure {path}")
         except Exception as exc:  # rendering needs EGL; the results are already stored
             lines.append(f"warning: heatmap figure not rendered: {type(exc).__name__}: {exc}")
+        if grasps is not None:
+            try:
+                path = render_grasp(
+                    obj, hand, grasps, run_dir / f"grasp_{obj.name}_{hand.name}.png",
+                    heatmap=artifacts["cluster"], sim=artifacts.get("simulate"),
+                )
+                lines.append(f"grasp figure {path} (grasp {grasps.best_index()})")
+            except Exception as exc:  # rendering needs EGL; the results are already stored
+                lines.append(f"warning: grasp figure not rendered: {type(exc).__name__}: {exc}")
     if outputs.get("recording", True):
         from pipeline.recording import record_heatmap
 
-        path = record_heatmap(
-            run_dir / f"{stem}.rrd", obj, artifacts["sample"], artifacts["reach"], artifacts["cluster"], hand
-        )
-        lines.append(f"recording {path} (open with: rerun {path})")
+        try:
+            path = record_heatmap(
+                run_dir / f"{stem}.rrd", obj, artifacts["sample"], artifacts["reach"], artifacts["cluster"], hand,
+                grasps=grasps,
+            )
+            lines.append(f"recording {path} (open with: rerun {path})")
+        except Exception as exc:  # the results are already stored
+            lines.append(f"warning: recording not written: {type(exc).__name__}: {exc}")
     if "simulate" in artifacts:
         lines += _rollout_views(outputs, run_dir, obj, hand, artifacts, cfg)
     return lines

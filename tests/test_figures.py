@@ -14,6 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from conftest import random_artifact
+from grasp_standins import standin_grasps
 from PIL import Image
 from synthetic import synthetic_results
 
@@ -23,12 +25,18 @@ from pipeline.figures import (
     HEATMAP_BINS,
     REFINED_BINS,
     best_point,
+    finger_bodies,
+    grasp_caption,
+    grasp_joint_values,
+    grasp_views,
     hand_joint_values,
     heatmap_face_groups,
     posed_hand_geoms,
+    project,
+    render_grasp,
     render_heatmap,
 )
-from stages.artifacts import ApproachSamples, Heatmap, ReachMap
+from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 
@@ -254,3 +262,152 @@ def test_posed_geoms_follow_palm_and_joints(
     n = samples.normals[i] / np.linalg.norm(samples.normals[i])
     assert np.allclose(contact, samples.points[i] + hand.meta.palm.standoff * n, atol=1e-9)
     assert np.allclose(T[:3, :3] @ hand.palm_approach.numpy(), -n, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------------
+# The grasp figure
+
+
+def orange_pixels(img: np.ndarray) -> int:
+    """Pixels of the functional finger's orange (red over green over blue, both steps large)."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(np.sum((r > g + 45) & (g > b + 45)))
+
+
+def grasp_case(obj: ObjectModel, hand: HandModel, samples: ApproachSamples) -> tuple[Heatmap, Grasps]:
+    reach, heatmap = results(obj, hand, samples)
+    return heatmap, standin_grasps(obj, hand, reach)
+
+
+def test_grasp_figure_draws_the_posed_hand_where_it_is(
+    scan: tuple[ObjectModel, ApproachSamples], hand: HandModel, tmp_path: Path
+) -> None:
+    obj, samples = scan
+    heatmap, grasps = grasp_case(obj, hand, samples)
+    width, height = 900, 400
+    start = time.perf_counter()
+    posed = render_grasp(obj, hand, grasps, tmp_path / "sub" / "grasp.png", heatmap=heatmap, width=width, height=height)
+    elapsed = time.perf_counter() - start
+    bare = render_grasp(obj, hand, grasps, tmp_path / "bare.png", heatmap=heatmap, width=width, height=height,
+                        show_hand=False)
+    assert posed == tmp_path / "sub" / "grasp.png"
+    assert Image.open(posed).size == (width, height) and Image.open(bare).size == (width, height)
+    a, b = load_rgb(posed), load_rgb(bare)
+    assert a.std() > 20 and b.std() > 20, "blank figure"
+    band = max(56, height // 6)
+    assert a[:band].std() > 10, "no caption"
+    assert np.array_equal(a[:band], b[:band]), "the caption does not depend on drawing the hand"
+    assert blue_pixels(b[band:]) > 0.005 * b[band:, :, 0].size, "the heatmap is not drawn"
+    assert orange_pixels(a[band:]) > 50 and orange_pixels(b[band:]) == 0, "the functional finger is not drawn"
+
+    # Where the pixels changed, the hand is: the changed pixels' centre lies among the projected geoms.
+    i = grasps.best_index()
+    geoms = posed_hand_geoms(hand, grasp_joint_values(hand, grasps, i), grasps.T_object_palm[i])
+    bodies = finger_bodies(hand, grasps.finger)
+    view_w, view_h = width // 3, height - band
+    views = grasp_views(obj, geoms, [g.body in bodies for g in geoms], 3, view_w / view_h)
+    centres = np.array([g.T[:3, 3] for g in geoms])
+    hits: list[float] = []
+    for k, view in enumerate(views[:2]):  # the whole-hand views (the close-up crops the hand)
+        crop = slice(band, height), slice(k * view_w, (k + 1) * view_w)
+        changed = np.abs(a[crop] - b[crop]).max(axis=2) > 30
+        assert changed.mean() > 0.01, f"view {k}: the hand is not drawn"
+        rows, cols = np.nonzero(changed)
+        uv = project(view, centres, view_w, view_h)
+        lo, hi = uv.min(axis=0) - 0.1 * view_w, uv.max(axis=0) + 0.1 * view_w
+        assert lo[0] <= cols.mean() <= hi[0] and lo[1] <= rows.mean() <= hi[1], f"view {k}: hand drawn elsewhere"
+        # Nearly every geom centre projects onto changed pixels (the rest are hidden behind the object).
+        c, r = np.round(uv).astype(int).T
+        inside = (c >= 0) & (c < view_w) & (r >= 0) & (r < view_h)
+        hit = [changed[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].any() for x, y in zip(c[inside], r[inside], strict=True)]
+        hits.append(float(np.mean(hit)))
+    assert np.mean(hits) > 0.75 and min(hits) > 0.5, f"share of geom centres on the drawn hand: {hits}"
+    assert elapsed < 10.0, f"rendering took {elapsed:.1f} s"
+
+    # Another grasp (another placement) draws another hand.
+    other = load_rgb(render_grasp(obj, hand, grasps, tmp_path / "other.png", heatmap=heatmap, index=0,
+                                  width=width, height=height))
+    assert (np.abs(other[band:] - a[band:]).max(axis=2) > 30).mean() > 0.005
+
+
+def test_grasp_caption_reports_metrics_and_verdicts(
+    scan: tuple[ObjectModel, ApproachSamples], shadow: HandModel
+) -> None:
+    obj, samples = scan
+    _, grasps = grasp_case(obj, shadow, samples)
+    i = grasps.best_index()
+    assert i == 3 and grasps.success[i]
+    title, metrics, verdict = grasp_caption(obj, shadow, grasps, i)
+    assert obj.name in title and shadow.name in title and f"functional finger {grasps.finger}" in title
+    assert "attempt 1, rank 0" in title
+    assert f"E {grasps.energy[i]:.2f} = 0.75/0.20/0.05" in metrics
+    assert f"contact {grasps.energy_contact[i]:.2f}" in metrics and f"palm {grasps.energy_palm[i]:.2f}" in metrics
+    assert "pad 2.0 mm / 11 deg" in metrics and "penetration 0.8 mm" in metrics
+    assert "epsilon 0.120 (holding 0.080)" in metrics
+    assert verdict.startswith("FUNCTIONAL GRASP") and "functional grasp in 1/2 attempt(s)" in verdict
+    off = grasp_caption(obj, shadow, grasps, 0)[2]
+    assert off.startswith("NOT a functional grasp") and "pad off the part" in off and "force closure" in off
+    no_closure = grasp_caption(obj, shadow, grasps, 2)[2]
+    assert "pad off" not in no_closure and "without force closure" in no_closure
+    # With simulation results, the simulation's verdict of the same row.
+    g = len(grasps.energy)
+    sim = dataclasses.replace(
+        random_artifact(SimResults), passed=np.arange(g) == i, rejected=np.arange(g) == 0,
+        lift_ok=np.ones(g, bool), press_ok=np.arange(g) != 2, disturb_ok=np.arange(g) == i,
+    )
+    assert grasp_caption(obj, shadow, grasps, i, sim)[2].endswith(
+        "simulation: passed (lift ok, press ok, disturb ok)")
+    assert grasp_caption(obj, shadow, grasps, 2, sim)[2].endswith(
+        "simulation: failed (lift ok, press failed, disturb failed)")
+    assert grasp_caption(obj, shadow, grasps, 0, sim)[2].endswith("simulation: rejected (initial penetration)")
+
+
+def test_render_grasp_rejects_bad_input(
+    scan: tuple[ObjectModel, ApproachSamples], shadow: HandModel, tmp_path: Path
+) -> None:
+    obj, samples = scan
+    heatmap, grasps = grasp_case(obj, shadow, samples)
+    barrett = HandModel.load(compose(["+hand=barrett"])["hand"]["metadata"])
+    out = tmp_path / "x.png"
+    with pytest.raises(ValueError, match="hand"):
+        render_grasp(obj, barrett, grasps, out)
+    with pytest.raises(ValueError, match="index 99"):
+        render_grasp(obj, shadow, grasps, out, index=99)
+    with pytest.raises(ValueError, match="vertex_score"):
+        render_grasp(obj, shadow, grasps, out, heatmap=dataclasses.replace(heatmap, vertex_score=ramp(obj)[:-1]))
+    with pytest.raises(ValueError, match="object"):
+        render_grasp(obj, shadow, dataclasses.replace(grasps, object_name="other"), out)
+    assert not out.exists()
+    # Without a heatmap the object is drawn plain (no red region; the orange hand left out), with one view.
+    img = load_rgb(render_grasp(obj, shadow, grasps, out, n_views=1, width=400, height=300, show_hand=False))
+    assert Image.open(out).size == (400, 300) and red_pixels(img[56:]) == 0 and img.std() > 20
+
+
+def test_finger_bodies_are_what_the_finger_moves(hand: HandModel) -> None:
+    lo, hi = hand.q_lower.numpy(), hand.q_upper.numpy()
+    q0 = np.clip(np.zeros(hand.n_joints), lo, hi)
+    base = posed_hand_geoms(hand, q0, np.eye(4))
+    for finger, spec in hand.meta.fingers.items():
+        bodies = finger_bodies(hand, finger)
+        q = q0.copy()
+        for name in spec.joints:
+            j = hand.joint_names.index(name)
+            q[j] = lo[j] + 0.7 * (hi[j] - lo[j]) if abs(q0[j] - hi[j]) > 0.1 else lo[j]
+        moved = {g.name for g, m in zip(base, posed_hand_geoms(hand, q, np.eye(4)), strict=True)
+                 if not np.allclose(g.T, m.T)}
+        assert moved and moved == {g.name for g in base if g.body in bodies}, finger
+    with pytest.raises(ValueError, match="not a finger"):
+        finger_bodies(hand, "sixth")
+
+
+def test_grasp_joints_are_matched_by_name(scan: tuple[ObjectModel, ApproachSamples], shadow: HandModel) -> None:
+    obj, samples = scan
+    _, grasps = grasp_case(obj, shadow, samples)
+    perm = np.random.default_rng(0).permutation(shadow.n_joints)
+    shuffled = dataclasses.replace(
+        grasps, joints=grasps.joints[:, perm], joint_names=[grasps.joint_names[k] for k in perm]
+    )
+    for i in range(len(grasps.energy)):
+        assert np.array_equal(grasp_joint_values(shadow, shuffled, i), grasps.joints[i])
+    with pytest.raises(ValueError, match="not the joints"):
+        grasp_joint_values(shadow, dataclasses.replace(grasps, joint_names=["a"] * shadow.n_joints), 0)

@@ -7,15 +7,35 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import pyarrow as pa
 import pytest
+from grasp_standins import standin_grasps
 from rerun.chunk import RrdReader
 from synthetic import synthetic_results
 
 from pipeline.config import compose
-from pipeline.figures import BLUE_HIGH, BLUE_LOW, color_scale, hand_joint_values, posed_hand_geoms
-from pipeline.recording import placement_order, record_heatmap
+from pipeline.figures import (
+    BLUE_HIGH,
+    BLUE_LOW,
+    color_scale,
+    finger_bodies,
+    grasp_caption,
+    grasp_joint_values,
+    hand_joint_values,
+    heatmap_face_groups,
+    posed_hand_geoms,
+)
+from pipeline.recording import (
+    GRASP_TIMELINE,
+    MAX_GRASPS,
+    TRACE_TIMELINE,
+    energy_entity,
+    grasp_order,
+    placement_order,
+    record_heatmap,
+)
 from stages.artifacts import ApproachSamples, Heatmap, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -32,18 +52,21 @@ def case(request: pytest.FixtureRequest, scan: tuple[ObjectModel, ApproachSample
 
 
 def read(path: Path) -> dict[str, pa.Table]:
-    """Entity path -> all its rows (chunks concatenated) of the file's recording."""
+    """Entity path -> all its rows (chunks concatenated; columns a chunk lacks are null) of the file's recording."""
     reader = RrdReader(path)
     assert len(reader.recordings()) == 1
     batches: dict[str, list[pa.RecordBatch]] = defaultdict(list)
     for chunk in reader.stream().to_chunks():
         batches[chunk.entity_path].append(chunk.to_record_batch())
-    return {entity: pa.Table.from_batches(b) for entity, b in batches.items()}
+    return {
+        entity: pa.concat_tables([pa.Table.from_batches([x]) for x in b], promote_options="default")
+        for entity, b in batches.items()
+    }
 
 
-def row_at(table: pa.Table, column: str, point: int) -> Any:
-    """The value of ``column`` in the row logged at ``point`` on the timeline ``point``."""
-    index = table.column("point").to_pylist().index(point)
+def row_at(table: pa.Table, column: str, point: int, timeline: str = "point") -> Any:
+    """The value of ``column`` in the row logged at ``point`` on ``timeline``."""
+    index = table.column(timeline).to_pylist().index(point)
     return table.column(column)[index].as_py()
 
 
@@ -164,3 +187,116 @@ def test_mismatched_inputs_are_rejected(case: Case, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="point_score"):
         record_heatmap(tmp_path / "x.rrd", obj, samples, reach, bad, hand)
     assert not (tmp_path / "x.rrd").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# Plan results: annealing traces and the best grasps
+
+
+def test_recording_holds_annealing_traces_and_best_grasps(case: Case, tmp_path: Path) -> None:
+    obj, samples, hand, reach, heatmap = case
+    grasps = standin_grasps(obj, hand, reach, attempts=2, chains=5, seed=4)
+    path = record_heatmap(tmp_path / "plan.rrd", obj, samples, reach, heatmap, hand, grasps=grasps)
+    tables = read(path)
+
+    # Each chain's energy series equals trace_energy over the rounds it had a legal state.
+    trace, rounds = grasps.trace_energy, grasps.trace_round
+    assert np.isnan(trace).any() and np.isfinite(trace).any()
+    for a in range(trace.shape[0]):
+        for c in range(trace.shape[1]):
+            table = tables["/" + energy_entity(a, c)]
+            assert energy_entity(a, c) == f"plan/attempt_{a}/chain_{c}/energy"
+            values = table.column("Scalars:scalars").to_pylist()
+            rows = [k for k, v in enumerate(values) if v is not None]
+            got_rounds = np.array([table.column(TRACE_TIMELINE)[k].as_py() for k in rows])
+            got = np.array([values[k][0] for k in rows])
+            ok = np.isfinite(trace[a, c])
+            assert np.array_equal(got_rounds, rounds[ok]), (a, c)
+            assert np.array_equal(got, trace[a, c, ok].astype(np.float64)), (a, c)
+            names = [v for v in table.column("SeriesLines:names").to_pylist() if v is not None]
+            assert names == [[f"attempt {a} chain {c}"]]
+    assert "/plan/attempt_2/chain_0/energy" not in tables and "/plan/attempt_0/chain_5/energy" not in tables
+
+    # The best grasps on the timeline 'grasp', the shown grasp first, posed as the plan says.
+    order = grasp_order(grasps)
+    n = len(grasps.energy)
+    assert order[0] == grasps.best_index() and sorted(order.tolist()) == list(range(n)) and n <= MAX_GRASPS
+    palm = tables["/grasp/palm"]
+    assert sorted(palm.column(GRASP_TIMELINE).to_pylist()) == list(range(n))
+    bodies = finger_bodies(hand, grasps.finger)
+    for k in (0, n - 1):
+        i = int(order[k])
+        T = np.eye(4)
+        (T[:3, 3],) = row_at(palm, "Transform3D:translation", k, GRASP_TIMELINE)
+        (mat,) = row_at(palm, "Transform3D:mat3x3", k, GRASP_TIMELINE)
+        T[:3, :3] = np.reshape(mat, (3, 3)).T
+        assert np.allclose(T, grasps.T_object_palm[i], atol=1e-5)
+        truth = posed_hand_geoms(hand, grasp_joint_values(hand, grasps, i), grasps.T_object_palm[i])
+        finger = {g.name: g for g in truth if g.body in bodies}
+        caps = tables["/grasp/palm/finger/capsules"]
+        starts = np.array(row_at(caps, "Capsules3D:translations", k, GRASP_TIMELINE))
+        quats = np.array(row_at(caps, "Capsules3D:quaternions", k, GRASP_TIMELINE))
+        lengths = np.array(row_at(caps, "Capsules3D:lengths", k, GRASP_TIMELINE))
+        names = row_at(caps, "Capsules3D:labels", k, GRASP_TIMELINE)
+        assert sorted(names) == sorted(nm for nm, g in finger.items() if g.type == mujoco.mjtGeom.mjGEOM_CAPSULE)
+        for start, quat, length, name in zip(starts, quats, lengths, names, strict=True):
+            centre = T[:3, :3] @ (start + quat_xyzw_to_matrix(quat)[:, 2] * length / 2) + T[:3, 3]
+            assert np.allclose(centre, finger[name].T[:3, 3], atol=1e-5), name
+        info = row_at(tables["/grasp/info"], "TextLog:text", k, GRASP_TIMELINE)
+        assert info == ["; ".join(grasp_caption(obj, hand, grasps, i))]
+    assert tables["/summary/plan"].column("TextLog:text")[0].as_py() == [grasps.summary()]
+
+    # The combined object mesh has the figures' colours: the selected region's faces red.
+    mesh = tables["/object/combined"]
+    colors = unpack_rgba(mesh.column("Mesh3D:vertex_colors")[0].as_py())[::3]
+    faces = np.asarray(obj.mesh.faces)
+    for group in heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined):
+        want = np.round(255 * np.asarray(group.rgba[:3])).astype(np.int64)
+        assert np.all(colors[group.faces, :3] == want)
+
+
+def test_grasp_order_and_limit(case: Case, tmp_path: Path) -> None:
+    obj, samples, hand, reach, heatmap = case
+    grasps = standin_grasps(obj, hand, reach, attempts=3, best_k=4, seed=5)
+    order = grasp_order(grasps)
+    ok = grasps.success[order]
+    assert ok[0] and not ok[1:].any() and np.all(np.diff(grasps.energy[order][1:]) >= 0)
+    assert grasp_order(grasps, 3).tolist() == order[:3].tolist()
+    tables = read(record_heatmap(tmp_path / "few.rrd", obj, samples, reach, heatmap, hand, grasps=grasps,
+                                 max_grasps=3))
+    assert sorted(tables["/grasp/palm"].column(GRASP_TIMELINE).to_pylist()) == [0, 1, 2]
+
+
+def test_mismatched_grasps_are_rejected(case: Case, tmp_path: Path) -> None:
+    obj, samples, hand, reach, heatmap = case
+    grasps = standin_grasps(obj, hand, reach)
+    with pytest.raises(ValueError, match="grasps are of"):
+        record_heatmap(tmp_path / "x.rrd", obj, samples, reach, heatmap, hand,
+                       grasps=dataclasses.replace(grasps, hand_name="other"))
+    with pytest.raises(ValueError, match="trace_energy"):
+        record_heatmap(tmp_path / "x.rrd", obj, samples, reach, heatmap, hand,
+                       grasps=dataclasses.replace(grasps, trace_energy=grasps.trace_energy[..., :-1]))
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_run_views_write_the_grasp_figure_and_plan_recording(case: Case, tmp_path: Path) -> None:
+    """pipeline.runner.write_views with a plan result; a view that fails is reported, the others still written."""
+    from pipeline.runner import write_views
+
+    obj, samples, hand, reach, heatmap = case
+    grasps = standin_grasps(obj, hand, reach)
+    artifacts = {"sample": samples, "reach": reach, "cluster": heatmap, "plan": grasps}
+    run_dir = tmp_path / "run"
+    lines = write_views({}, run_dir, obj, hand, artifacts)
+    grasp_png = run_dir / f"grasp_{obj.name}_{hand.name}.png"
+    rrd = run_dir / f"heatmap_{obj.name}_{hand.name}.rrd"
+    assert f"grasp figure {grasp_png} (grasp {grasps.best_index()})" in lines
+    assert grasp_png.is_file() and (run_dir / f"heatmap_{obj.name}_{hand.name}.png").is_file()
+    assert "/" + energy_entity(0, 0) in read(rrd) and not any(line.startswith("warning") for line in lines)
+
+    bad = {**artifacts, "plan": dataclasses.replace(grasps, hand_name="other")}
+    lines = write_views({}, tmp_path / "bad", obj, hand, bad)
+    assert any(line.startswith("warning: grasp figure not rendered: ValueError") for line in lines), lines
+    assert any(line.startswith("warning: recording not written: ValueError") for line in lines), lines
+    assert (tmp_path / "bad" / f"heatmap_{obj.name}_{hand.name}.png").is_file()
+    assert write_views({"figures": False, "recording": False}, tmp_path / "off", obj, hand, artifacts) == []
