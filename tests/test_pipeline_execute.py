@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from conftest import assert_artifacts_equal, run
 
+from pipeline.config import compose
 from pipeline.runner import EXECUTION_LOG, requested_stages
 from pipeline.stage_graph import STAGES
 from pipeline.store import ArtifactStore
@@ -31,6 +32,11 @@ def test_default_stages_leave_out_execute() -> None:
         "sample", "reach", "cluster", "plan", "simulate", "execute"
     ]
     assert not STAGES["execute"].cached and all(s.cached for n, s in STAGES.items() if n != "execute")
+
+
+def test_config_defaults_are_the_stage_defaults() -> None:
+    """conf/config.yaml's execute section and ExecuteParams' defaults cannot drift apart."""
+    assert execute.ExecuteParams.from_config(compose(list(ARGS))["execute"]) == execute.ExecuteParams()
 
 
 @pytest.fixture(scope="module")
