@@ -9,12 +9,19 @@ server process (hardware.robot) on 127.0.0.1 with scouting off, started and stop
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import assert_artifacts_equal, run
 
+from hardware.launch import ephemeral_credentials, free_port
+from hardware.link import LinkError
+from hardware.robot import READY
 from pipeline.config import compose
 from pipeline.runner import EXECUTION_LOG, requested_stages
 from pipeline.stage_graph import STAGES
@@ -110,3 +117,61 @@ def test_real_robot_without_credentials_is_refused_before_anything_runs(tmp_path
     with pytest.raises(ConfigError, match=r"hardware.planner_secret = null"):
         run([*ARGS, "stages=[execute]", "execute.start_twin=false", f"store.path={tmp_path / 'store'}"])
     assert not (tmp_path / "store").exists()
+
+
+def _robot_server(tmp: Path, obj: str) -> tuple[subprocess.Popen[str], list[str]]:
+    """``python -m hardware.robot`` as README's hardware section starts it: its own process, on 127.0.0.1."""
+    creds = ephemeral_credentials(tmp, ["planner"])
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cmd = [sys.executable, "-m", "hardware.robot", "+hand=shadow", f"+object={obj}", "driver=sim",
+           f"hardware.credentials={creds['credentials']}", f"hardware.endpoint={endpoint}",
+           f"twin.cache_dir={tmp / 'coacd'}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 180
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.startswith(READY):
+            break
+        assert time.monotonic() < deadline and proc.poll() is None, line
+    link = [f"hardware.endpoint={endpoint}", f"hardware.planner_secret={creds['planner']}", "execute.start_twin=false"]
+    return proc, link
+
+
+@pytest.fixture
+def robot_server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[list[str]]:
+    proc, link = _robot_server(tmp_path, request.param)
+    try:
+        yield link
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.mark.parametrize("robot_server", ["remote_slim"], indirect=True)
+def test_execute_on_a_separately_started_robot_server(
+    runs: tuple[Path, list, list[Path]], robot_server: list[str], tmp_path: Path
+) -> None:
+    store, results, _ = runs
+    result, lines = run([*ARGS, "stages=[execute]", f"store.path={store}", *robot_server], run_dir=tmp_path / "run")
+    done = result.artifacts["execute"]
+    assert not any("starting a MuJoCo twin" in line for line in lines)  # it connected; it started nothing
+    assert done.robot["driver"] == "mujoco_twin" and done.robot["object"] == "remote_slim"
+    assert done.command_accepted.all() and len(done.state_time) > 50
+    assert result.status()["execute"] == "computed" and result.status()["plan"] == "cached"
+
+
+@pytest.mark.parametrize("robot_server", ["remote"], indirect=True)
+def test_a_robot_holding_another_tool_is_refused(
+    runs: tuple[Path, list, list[Path]], robot_server: list[str]
+) -> None:
+    store_path, _, _ = runs
+    store = ArtifactStore(store_path)
+    before = (store.tip(), sorted(store.keys("execute")))
+    with pytest.raises(LinkError, match=r"simulates object 'remote', not 'remote_slim'") as err:
+        run([*ARGS, "stages=[execute]", f"store.path={store_path}", *robot_server])
+    assert "\n" not in str(err.value)
+    store = ArtifactStore(store_path)
+    assert (store.tip(), sorted(store.keys("execute"))) == before  # nothing written, upstream results kept
