@@ -804,14 +804,7 @@ def grasp_caption(
     if bool(grasps.success[i]):
         verdict = "FUNCTIONAL GRASP (pad on the part facing t, penetration within limit, force closure)"
     else:
-        why = []
-        if not grasps.functional_ok[i]:
-            why.append("functional pad off the part or not facing t")
-        if not grasps.force_closure[i]:
-            why.append("holding contacts without force closure")
-        if grasps.functional_ok[i] and grasps.force_closure[i]:
-            why.append("penetration over the limit")
-        verdict = f"NOT a functional grasp: {'; '.join(why)}"
+        verdict = f"NOT a functional grasp: {'; '.join(grasps.failure_reasons(i))}"
     verdict += f"   |   functional grasp in {n_ok}/{grasps.attempts} attempt(s)"
     if sim is not None and i < len(sim.passed):
         if bool(sim.rejected[i]):

@@ -95,13 +95,7 @@ def grasp_text(grasps: Grasps) -> str:
     )
     if bool(grasps.success[i]):
         return f"functional grasp in {n_ok}/{grasps.attempts} attempt(s): {metrics}"
-    why = []
-    if not grasps.functional_ok[i]:
-        why.append("functional pad off the part or not facing t")
-    if not grasps.force_closure[i]:
-        why.append("no force closure")
-    if grasps.functional_ok[i] and grasps.force_closure[i]:
-        why.append("penetration over the limit")
+    why = grasps.failure_reasons(i)
     return f"no functional grasp in {grasps.attempts} attempt(s) ({'; '.join(why)}); closest: {metrics}"
 
 

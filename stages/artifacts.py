@@ -392,6 +392,19 @@ class Grasps:
             "best_energy": float(self.energy[i]),
         }
 
+    def failure_reasons(self, i: int) -> list[str]:
+        """Why grasp ``i`` is not a functional grasp (empty when it is one)."""
+        if bool(self.success[i]):
+            return []
+        why = []
+        if not self.functional_ok[i]:
+            why.append("functional pad off the part or not facing t")
+        if not self.force_closure[i]:
+            why.append("holding contacts without force closure")
+        if self.functional_ok[i] and self.force_closure[i]:
+            why.append("penetration over the limit")
+        return why
+
     def best_index(self) -> int:
         """Row of the grasp to show: the lowest-energy functional grasp, else the lowest-energy grasp."""
         ok = np.nonzero(self.success)[0]
@@ -417,13 +430,7 @@ class Grasps:
         timing = f"; {self.seconds_per_attempt:.2f} s per attempt"
         if n_ok:
             return f"{head}functional grasp in {n_ok}/{self.attempts} attempts; best: {metrics}{timing}"
-        why = []
-        if not self.functional_ok[i]:
-            why.append("functional pad off the part or not facing t")
-        if not self.force_closure[i]:
-            why.append("holding contacts without force closure")
-        if self.functional_ok[i] and self.force_closure[i]:
-            why.append("penetration over the limit")
+        why = self.failure_reasons(i)
         return (
             f"{head}NO functional grasp found in {self.attempts} attempt(s) ({'; '.join(why)}); "
             f"closest: {metrics}{timing}"
