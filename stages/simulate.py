@@ -512,43 +512,121 @@ PAPER_TABLE_II: dict[str, tuple[int, int, int, float, float, float, float]] = {
     "f": (349, 16, 30, 0.52, 0.21, 4.7, 2.3),
 }
 
+#: The hand of the paper's real-robot Table II: its numbers stand beside this hand's rows only.
+PAPER_TABLE_II_HAND = "shadow_lite"
+
 _HEADER = ("object", "hand", "success / trials", "object deviation (cm)", "grasp collapse force (N)")
+_PAPER_HEADER = (
+    "paper object",
+    "paper success / trials",
+    "paper object deviation (cm)",
+    "paper grasp collapse force (N)",
+)
+_CSV_FIELDS = (
+    "object", "hand", "successes", "trials", "deviation_mean_cm", "deviation_std_cm", "collapse_mean_n",
+    "collapse_std_n", "collapse_held",
+)
+_PAPER_CSV_FIELDS = (
+    "paper_object", "paper_weight_g", "paper_successes", "paper_trials", "paper_deviation_mean_cm",
+    "paper_deviation_std_cm", "paper_collapse_mean_n", "paper_collapse_std_n",
+)
+
+
+@dataclass(frozen=True)
+class NotSimulated:
+    """An object-hand pair of a Table II without simulation results: its row is dashes and ``reason``."""
+
+    object_name: str
+    hand_name: str
+    reason: str
 
 
 def _pm(mean: float, std: float, digits: int) -> str:
     return "-" if not np.isfinite(mean) else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def table_ii_markdown(results: Sequence[SimResults]) -> str:
-    """The paper's Table II, one row per object-hand result, as a Markdown table."""
-    lines = ["| " + " | ".join(_HEADER) + " |", "|" + "---|" * len(_HEADER)]
+def _paper_row(entry: SimResults | NotSimulated, letters: Mapping[str, str]) -> dict[str, Any] | None:
+    """The paper's real-robot figures for ``entry``'s object (None: no counterpart, or not the paper's hand)."""
+    letter = letters.get(entry.object_name)
+    if letter is None or letter not in PAPER_TABLE_II or entry.hand_name != PAPER_TABLE_II_HAND:
+        return None
+    weight, ok, trials, dm, ds, fm, fs = PAPER_TABLE_II[letter]
+    return {
+        "paper_object": letter, "paper_weight_g": weight, "paper_successes": ok, "paper_trials": trials,
+        "paper_deviation_mean_cm": dm, "paper_deviation_std_cm": ds, "paper_collapse_mean_n": fm,
+        "paper_collapse_std_n": fs,
+    }
+
+
+def table_ii_markdown(
+    results: Sequence[SimResults | NotSimulated], paper_letters: Mapping[str, str] | None = None
+) -> str:
+    """The paper's Table II, one row per object-hand result, as a Markdown table.
+
+    Success / trials counts the grasps that pass steps 2-4 of the protocol among those simulated; the object
+    deviation (cm, under the 4 N disturbance, over the passing grasps' six directions) and the collapse force
+    (N) are mean ± std over the passing grasps (:meth:`stages.artifacts.SimResults.table_ii_row`).
+
+    Args:
+        results: one entry per object-hand; a :class:`NotSimulated` entry gives a row of dashes and a note.
+        paper_letters: object name -> the paper's object letter (a-f); when given, the paper's real-robot
+            figures (:data:`PAPER_TABLE_II`, Shadow Hand Lite) stand beside the rows of
+            :data:`PAPER_TABLE_II_HAND` whose object has a letter, "-" elsewhere.
+    """
+    header = list(_HEADER) + (list(_PAPER_HEADER) if paper_letters is not None else [])
+    notes = any(isinstance(r, NotSimulated) for r in results)
+    if notes:
+        header.append("note")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in results:
-        row = r.table_ii_row()
-        force = _pm(row["collapse_mean_n"], row["collapse_std_n"], 1)
-        if row["collapse_held"]:
-            force += f" ({row['collapse_held']} held to {r.collapse_max_force:g})"
-        cells = (
-            row["object"],
-            row["hand"],
-            f"{row['successes']}/{row['trials']}",
-            _pm(row["deviation_mean_cm"], row["deviation_std_cm"], 2),
-            force,
-        )
-        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+        if isinstance(r, NotSimulated):
+            cells = [r.object_name, r.hand_name, "-", "-", "-"]
+        else:
+            row = r.table_ii_row()
+            force = _pm(row["collapse_mean_n"], row["collapse_std_n"], 1)
+            if row["collapse_held"]:
+                force += f" ({row['collapse_held']} held to {r.collapse_max_force:g})"
+            cells = [
+                str(row["object"]),
+                str(row["hand"]),
+                f"{row['successes']}/{row['trials']}",
+                _pm(row["deviation_mean_cm"], row["deviation_std_cm"], 2),
+                force,
+            ]
+        if paper_letters is not None:
+            paper = _paper_row(r, paper_letters)
+            if paper is None:
+                cells += ["-"] * len(_PAPER_HEADER)
+            else:
+                cells += [
+                    f"{paper['paper_object']} ({paper['paper_weight_g']} g)",
+                    f"{paper['paper_successes']}/{paper['paper_trials']}",
+                    _pm(paper["paper_deviation_mean_cm"], paper["paper_deviation_std_cm"], 2),
+                    _pm(paper["paper_collapse_mean_n"], paper["paper_collapse_std_n"], 2),
+                ]
+        if notes:
+            cells.append(r.reason if isinstance(r, NotSimulated) else "")
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def table_ii_csv(results: Sequence[SimResults]) -> str:
-    """The paper's Table II, one row per object-hand result, as CSV (deviation cm, forces N)."""
+def table_ii_csv(results: Sequence[SimResults | NotSimulated], paper_letters: Mapping[str, str] | None = None) -> str:
+    """The paper's Table II as CSV (deviation cm, forces N; as :func:`table_ii_markdown`, empty cells for
+    missing figures), with the paper's real-robot figures and a note column when ``paper_letters`` is given."""
     import csv
     import io
 
+    fields = list(_CSV_FIELDS) + (list(_PAPER_CSV_FIELDS) + ["note"] if paper_letters is not None else [])
     buf = io.StringIO()
-    writer = None
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n", restval="")
+    writer.writeheader()
     for r in results:
-        row = r.table_ii_row()
-        if writer is None:
-            writer = csv.DictWriter(buf, fieldnames=list(row), lineterminator="\n")
-            writer.writeheader()
+        if isinstance(r, NotSimulated):
+            row: dict[str, Any] = {"object": r.object_name, "hand": r.hand_name}
+        else:
+            row = {k: ("" if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.table_ii_row().items()}
+        if paper_letters is not None:
+            row.update(_paper_row(r, paper_letters) or {})
+            row["note"] = r.reason if isinstance(r, NotSimulated) else ""
         writer.writerow(row)
     return buf.getvalue()

@@ -82,7 +82,11 @@ class ReferenceGrasp:
 
 @pytest.fixture(scope="module")
 def power_grasp(barrett: HandModel) -> ReferenceGrasp:
-    hand = barrett
+    return build_power_grasp(barrett)
+
+
+def build_power_grasp(hand: HandModel) -> ReferenceGrasp:
+    """The Barrett's power grasp of the bar, from its collision spheres and the bar's closed-form distance."""
     flex = [hand.dof_names.index(n) for n in FLEXIONS]
     a0 = np.zeros(hand.n_dof)
     a_bent = a0.copy()
@@ -227,6 +231,58 @@ def test_deep_initial_penetration_is_rejected_before_simulating(
     # The threshold decides: with a generous one the same grasp is simulated.
     lax = dataclasses.replace(SimulateParams(), max_penetration=0.05)
     assert not run(lax, [GraspInput(T, power_grasp.q)], bar, barrett, None, cache).rejected[0]
+
+
+@pytest.fixture(scope="module")
+def shadow() -> HandModel:
+    return HandModel.load(HANDS / "shadow_lite" / "grasp.yaml")
+
+
+@pytest.fixture(scope="module")
+def shadow_over_bar(shadow: HandModel) -> np.ndarray:
+    """(4, 4) Shadow palm pose: palm face down over the bar, fingers across it (along +y), at the lowest
+    height where every collision sphere of the open hand clears the bar by 1 mm (analytic distance)."""
+    T = np.eye(4)
+    T[:3, :3] = [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]  # palm -y (its normal) down, +z along +y
+    T[:2, 3] = [0.011, -0.06]  # the bar's axis under the palm's middle (palm x 1.1 cm, palm z 6 cm)
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+    a0 = np.zeros(shadow.n_dof)
+    lo, hi = 0.0, 0.2
+    for _ in range(40):
+        T[2, 3] = 0.5 * (lo + hi)
+        if _cylinder_gap(shadow, _spheres(shadow, a0, T)).min() < 0.001:
+            lo = T[2, 3]
+        else:
+            hi = T[2, 3]
+    T[2, 3] = hi
+    return T
+
+
+def test_the_opened_shadow_hand_drops_the_object(
+    bar: ObjectModel, shadow: HandModel, shadow_over_bar: np.ndarray, cache: Path
+) -> None:
+    q_open = np.zeros(shadow.n_joints)
+    S = _spheres(shadow, np.zeros(shadow.n_dof), shadow_over_bar)
+    assert _cylinder_gap(shadow, S).min() > 0.0009  # no link touches the bar (nothing to squeeze)
+    res = run(SimulateParams(), [GraspInput(shadow_over_bar, q_open)], bar, shadow, None, cache)
+    assert res.finger == "ff" and not res.rejected[0]
+    assert not res.lift_ok[0] and res.lift_deviation[0] > SimulateParams().max_deviation
+    assert not res.passed[0] and np.all(np.isnan(res.disturb_deviation[0]))
+
+
+def test_deep_initial_penetration_of_the_shadow_hand_is_rejected_before_simulating(
+    bar: ObjectModel, shadow: HandModel, shadow_over_bar: np.ndarray, cache: Path
+) -> None:
+    T = shadow_over_bar.copy()
+    T[2, 3] -= 0.015  # 1.5 cm lower: the palm 1.4 cm into the bar
+    depth = -_cylinder_gap(shadow, _spheres(shadow, np.zeros(shadow.n_dof), T)).min()
+    assert depth > 0.013  # the spheres' analytic depth
+    seen: list[str] = []
+    res = run(SimulateParams(), [GraspInput(T, np.zeros(shadow.n_joints))], bar, shadow, None, cache,
+              observer=lambda phase, _d: seen.append(phase))
+    assert res.rejected[0] and not res.passed[0] and seen == []
+    assert res.initial_penetration[0] > SimulateParams().max_penetration
+    assert res.initial_penetration[0] == pytest.approx(depth, abs=0.004)  # MuJoCo's geoms vs the spheres
 
 
 def test_results_are_deterministic_and_independent_of_workers(
