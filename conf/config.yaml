@@ -13,7 +13,7 @@ functional_finger: null     # null: the object's role (index, thumb) mapped by t
 
 outputs:                    # written into the run folder
   figures: true             # PNG heatmap figure (MuJoCo offscreen, MUJOCO_GL=egl)
-  recording: true           # rerun .rrd recordings (heatmap; with simulate, the shown grasp's rollout)
+  recording: true           # rerun .rrd recordings (heatmap; with simulate, the shown grasp's rollout; execute)
   animation: true           # with simulate, a GIF of the shown grasp's rollout
 
 store:
@@ -88,7 +88,8 @@ simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py
   pre_grasp_offset: 0.05
   close_time: 0.25          # fingers close on the held object
   settle_time: 0.2          # released: half without gravity (then the lift reference), half with
-  open_margin: 0.3          # rad the closing DOF start open from the plan
+  open_margin: 1.0          # rad the closing DOF start open from the plan (clamped to the limits): wider than
+                            # simulate's 0.3, since here contacts stay on from the pre-grasp pose
   squeeze: 0.4              # rad beyond the plan, holding fingers touching the object
   squeeze_distance: 0.005   # m: a link this close "touches"
   lift_height: 0.1
@@ -112,12 +113,14 @@ simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py
   workers: 1                # worker processes (results do not depend on it)
 
 execute:                    # run a planned grasp on the robot (stages/execute.py, hardware/); never cached: s, m, rad
-  grasp: null               # row of the plan's grasps (null: the first that passed simulation, else the best)
+  grasp: null               # row of the plan's grasps (null: the lowest-energy grasp that passed simulation, else
+                            # that passed lift and press, else not rejected; stages/execute.py choose_grasp)
   start_twin: true          # start a MuJoCo twin server on loopback (false: connect to the robot of `hardware`)
   twin_overrides: []        # the twin's config (conf/hardware/robot.yaml), e.g. [safety.watchdog=0.3]
   approach_motion: linear   # linear: straight pre-grasp -> grasp; free: the arm's planner (twin: contacts off)
   pre_grasp_offset: 0.05
-  open_margin: 0.3          # rad the closing DOF start open from the plan
+  open_margin: 1.0          # rad the closing DOF start open from the plan (clamped to the limits): wider than
+                            # simulate's 0.3, since here contacts stay on from the pre-grasp pose
   squeeze: 0.4              # rad beyond the plan, holding fingers
   lift_height: 0.1
   press_travel: 0.02        # functional fingertip along t

@@ -209,6 +209,8 @@ class RobotClient:
             self.token = str(desc["session"])
             self._seq = {}
             self.joint_names = list(desc["limits"]["joint_names"])
+        with self._cond:
+            self._acks.clear()  # the new session's sequence numbers start again at 1: no old reply may match them
         self._put(self.keys.heartbeat, msgs.header(time.time()))  # the first, before any command of the session
         # A full garbage collection of a large heap (torch, meshes) holds the GIL for hundreds of milliseconds,
         # longer than the robot's watchdog: move what exists now out of the collector's reach.

@@ -21,7 +21,9 @@ decomposition. What the twin adds is a robot's behaviour:
 - **Diagnostics** for tests and logs: the tool's lift (its centre of mass height
   above the start, m), the hand bodies touching it, and the force the functional
   finger's links push the functional part along the function direction t with
-  (:meth:`stages.sim_protocol.Rollout.press_force`, N), current and largest so far.
+  (:meth:`stages.sim_protocol.Rollout.press_force`, N, measured every ``CHECK_INTERVAL`` of
+  simulated time): the latest, the largest since the previous :meth:`diagnostics` (so a status
+  stream at any rate misses no peak) and the largest so far.
 
 Joint order is HandModel's. Lengths metres, angles radians, forces newtons.
 """
@@ -159,12 +161,17 @@ class MujocoTwin:
         self.data = self.rollout.data
         self._com0 = self.data.xipos[self.scene.object_body].copy()
         self._T_target = self.T_home.copy()
+        self._T_from = self.T_home.copy()
+        self._T_applied = self.T_home.copy()
+        self._ctrl_to = self.data.ctrl.copy()
+        self._ctrl_from = self._ctrl_to.copy()
         self._t0: float | None = None
         self._free = False
         self.released = False
         self.dropped_time = 0.0
         self.press_force = 0.0
         self.press_force_max = 0.0
+        self.press_force_peak = 0.0
         self.lift_max = 0.0
         self._next_check = 0.0
 
@@ -194,14 +201,35 @@ class MujocoTwin:
         if rising and not self.released and self.touching_bodies() >= self.settings.release_contacts:
             self.data.eq_active[self.scene.object_hold] = 0  # the hand carries the tool off its fixture
             self.released = True
-        self.data.ctrl[:] = self.scene.actuator_length @ np.asarray(q, dtype=np.float64)
-        self.rollout.set_wrist(T_world_palm)
+        self._ctrl_from = self.data.ctrl.copy()  # from what the servos follow now
+        self._ctrl_to = self.scene.actuator_length @ np.asarray(q, dtype=np.float64)
+        self._T_from = self._T_applied
         self._T_target = np.array(T_world_palm, dtype=np.float64)
         if free != self._free:
             self.rollout.contacts(not free)
             self._free = free
 
+    def _setpoints(self, s: float) -> None:
+        """Actuator targets and wrist target the fraction ``s`` in [0, 1] of the way from the previous command to
+        the latest (linear; the rotation by normalised quaternion interpolation, exact enough over one tick)."""
+        self.data.ctrl[:] = self._ctrl_from + s * (self._ctrl_to - self._ctrl_from)
+        A, B = self._T_from, self._T_target
+        if s >= 1.0 or np.array_equal(A, B):
+            self.rollout.set_wrist(B)
+            self._T_applied = B
+            return
+        qa, qb = Rotation.from_matrix(A[:3, :3]).as_quat(), Rotation.from_matrix(B[:3, :3]).as_quat()
+        if qa @ qb < 0:
+            qb = -qb
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(qa + s * (qb - qa)).as_matrix()
+        T[:3, 3] = A[:3, 3] + s * (B[:3, 3] - A[:3, 3])
+        self.rollout.set_wrist(T)
+        self._T_applied = T
+
     def advance(self, now: float) -> None:
+        """Step the physics up to ``now`` (module docstring). The setpoints move from the previous command's to the
+        latest over the steps (as a servo's interpolator does), so a late tick is no step change."""
         if self._t0 is None:
             self._t0 = now
         target = now - self._t0 - self.dropped_time
@@ -210,7 +238,9 @@ class MujocoTwin:
         if behind > self.settings.max_lag:
             self.dropped_time += behind - self.settings.max_lag
             target = now - self._t0 - self.dropped_time
-        while self.data.time + 0.5 * dt < target:
+        steps = max(0, int(np.ceil((target - self.data.time) / dt - 0.5)))
+        for k in range(steps):
+            self._setpoints((k + 1) / steps)
             self.rollout.step("twin")
             if self.data.time >= self._next_check:
                 self._next_check = self.data.time + CHECK_INTERVAL
@@ -219,6 +249,7 @@ class MujocoTwin:
     def _measure(self) -> None:
         self.press_force = self.rollout.press_force(self.finger_geoms, self.region, self.t_object)
         self.press_force_max = max(self.press_force_max, self.press_force)
+        self.press_force_peak = max(self.press_force_peak, self.press_force)
         self.lift_max = max(self.lift_max, self.lift())
 
     def object_pose(self) -> np.ndarray:
@@ -229,6 +260,8 @@ class MujocoTwin:
         return T
 
     def diagnostics(self) -> dict[str, float | int | bool | str]:
+        """The twin's figures (module docstring); starts a new window for ``press_force_peak_n``."""
+        peak, self.press_force_peak = self.press_force_peak, self.press_force
         return {
             "sim_time_s": float(self.data.time),
             "dropped_time_s": float(self.dropped_time),
@@ -237,6 +270,7 @@ class MujocoTwin:
             "object_lift_max_m": self.lift_max,
             "hand_object_bodies": self.touching_bodies(),
             "press_force_n": float(self.press_force),
+            "press_force_peak_n": float(peak),
             "press_force_max_n": float(self.press_force_max),
         }
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -390,11 +391,14 @@ def body_poses(frames: RolloutFrames, bodies: list[int]) -> tuple[np.ndarray, np
     return pos, quat
 
 
-def _hand_body_geoms(scene: SimScene) -> dict[int, list[PosedGeom]]:
-    """The hand's collision geoms (drawn types), by body id, posed in their body's frame."""
-    model = scene.model
+def hand_body_geoms(model: mujoco.MjModel, geoms: Iterable[int] | None = None) -> dict[int, list[PosedGeom]]:
+    """Collision geoms of drawn types, by body id, posed in their body's frame.
+
+    Args:
+        model: a MuJoCo model. geoms: the geom ids to consider (default: every geom of ``model``).
+    """
     out: dict[int, list[PosedGeom]] = {}
-    for g in sorted(scene.hand_geoms):
+    for g in sorted(range(model.ngeom) if geoms is None else geoms):
         gtype = int(model.geom_type[g])
         if gtype not in _DRAWN or not (model.geom_contype[g] or model.geom_conaffinity[g]):
             continue
@@ -410,16 +414,19 @@ def _hand_body_geoms(scene: SimScene) -> dict[int, list[PosedGeom]]:
             fa, fn = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
             vertices = np.array(model.mesh_vert[va : va + vn], dtype=np.float64)
             faces = np.array(model.mesh_face[fa : fa + fn], dtype=np.int64)
-        geom = PosedGeom(
-            name=mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}",
-            type=gtype,
-            size=np.array(model.geom_size[g], dtype=np.float64),
-            T=T,
-            rgba=np.array(model.geom_rgba[g], dtype=np.float64),
-            vertices=vertices,
-            faces=faces,
+        body = int(model.geom_bodyid[g])
+        out.setdefault(body, []).append(
+            PosedGeom(
+                name=mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}",
+                type=gtype,
+                size=np.array(model.geom_size[g], dtype=np.float64),
+                T=T,
+                rgba=np.array(model.geom_rgba[g], dtype=np.float64),
+                vertices=vertices,
+                faces=faces,
+                body=body,
+            )
         )
-        out.setdefault(int(model.geom_bodyid[g]), []).append(geom)
     return out
 
 
@@ -529,7 +536,7 @@ def _log_rollout(rec: rr.RecordingStream, frames: RolloutFrames, obj: ObjectMode
     )
 
     # The hand: each body's pose per frame, its geoms in the body frame once.
-    geoms = _hand_body_geoms(scene)
+    geoms = hand_body_geoms(scene.model, scene.hand_geoms)
     bodies = sorted(geoms)
     if scene.palm_body not in geoms:
         bodies = sorted([*bodies, scene.palm_body])

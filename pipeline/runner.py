@@ -239,6 +239,13 @@ def run_pipeline(
         (run_dir / "keys.json").write_text(json.dumps(cached, indent=1) + "\n")
         if "execute" in artifacts:
             log(f"execution log {write_execution_log(run_dir, artifacts['execute'])}")
+            if (cfg.get("outputs") or {}).get("recording", True) and hand is not None:
+                from pipeline.execution_views import write_execution_recording
+
+                path = write_execution_recording(
+                    run_dir / f"execute_{obj.name}_{hand.name}.rrd", artifacts["execute"], hand, obj
+                )
+                log(f"execution recording {path} (open with: rerun {path})")
     return result
 
 

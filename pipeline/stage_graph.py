@@ -15,8 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from stages import cluster, execute, plan, reach, sample, simulate
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import ConfigError
@@ -149,20 +147,6 @@ def twin_overrides(cfg: Mapping[str, Any]) -> tuple[str, ...]:
     return (f"twin.cache_dir={decomposition_cache(cfg)}", *overrides)
 
 
-def execute_grasp(
-    params: execute.ExecuteParams, results: SimResults, grasps: Grasps, log: Callable[[str], None]
-) -> int:
-    """The row to execute: ``execute.grasp``, else the first grasp that passed simulation, else the planner's best."""
-    if params.grasp is not None:
-        return execute.select_grasp(grasps, params.grasp)
-    passed = np.flatnonzero(np.asarray(results.passed, dtype=bool))
-    if len(passed):
-        return int(passed[0])
-    best = execute.select_grasp(grasps, None)
-    log(f"  warning: no planned grasp passed simulation; executing the planner's best (row {best})")
-    return best
-
-
 def _validate_execute(cfg: Mapping[str, Any]) -> None:
     from hardware.link import LinkSettings
 
@@ -177,12 +161,12 @@ def _validate_execute(cfg: Mapping[str, Any]) -> None:
 
 def _execute(ctx: StageContext, inputs: Mapping[str, Any]) -> execute.ExecutionResult:
     params = execute.ExecuteParams.from_config(ctx.cfg["execute"])
+    params = dataclasses.replace(params, twin_overrides=twin_overrides(ctx.cfg))
     grasps = inputs["plan"]
-    row = execute_grasp(params, inputs["simulate"], grasps, ctx.log)
-    params = dataclasses.replace(params, grasp=row, twin_overrides=twin_overrides(ctx.cfg))
+    # Without execute.grasp, the stage picks from the simulation's verdicts (execute.choose_grasp).
     return execute.run(
         params, ctx.cfg["hardware"], grasps, ctx.obj, ctx.require_hand(), ctx.cfg["hand"], ctx.cfg["object"],
-        grasps.finger, ctx.log,
+        grasps.finger, ctx.log, sim=inputs["simulate"],
     )
 
 

@@ -17,7 +17,10 @@ world frame (the tool's pose comes from the robot's ``object_pose`` topic):
 5. ``lift``: the palm ``lift_height`` straight up (world +z);
 6. ``actuate``: the functional finger's own DOF move so that its pad would travel
    ``press_travel`` along the function direction t (pseudo-inverse of the pad
-   Jacobian over those DOF, as the simulate stage's press);
+   Jacobian over those DOF, as the simulate stage's press), and beyond that by the
+   setpoint offset at which the hand's position servos (gains from its MJCF) push the
+   blocked pad along t with ``PRESS_FORCE_MARGIN`` x ``press_force`` (:func:`press_offset`):
+   a 2 cm travel alone asks the Shadow Hand's 0.5-1 N m/rad servos for about 1 N;
 7. ``release``: the hand opens.
 
 :func:`execute` sends each phase (hand and palm trajectories, rest-to-rest
@@ -29,9 +32,12 @@ joints expected to stop on contact, at rest; the palm within ``wrist_tolerance``
 timeout, lost link (no state for ``link_timeout``) or robot hold engages the e-stop
 and reports. With a twin, the lift and press are judged from its diagnostics (tool
 lifted by at least half of ``lift_height`` and still touching the hand; at least
-``press_force`` N on the functional part along t during ``actuate``).
+``press_force`` N on the functional part along t during ``actuate``, from the twin's
+``press_force_peak_n``: the largest push since its previous status sample, so no peak
+falls between samples).
 
-:func:`run` is the stage: it picks the grasp, connects (or starts a twin on
+:func:`run` is the stage: it picks the grasp (:func:`choose_grasp`: with the simulate stage's
+results, one that passed there), connects (or starts a twin on
 loopback with fresh credentials), plans and executes, and returns an
 :class:`ExecutionResult`. Lengths metres, angles radians, times seconds, forces newtons.
 """
@@ -60,6 +66,8 @@ PHASES: tuple[str, ...] = ("pregrasp", "approach", "preshape", "close", "lift", 
 #: Outcomes: every phase reached its goal and the twin saw the lift and the press (or no twin judged them);
 #: every phase reached its goal but the lift or the press failed; a phase failed and the robot was stopped.
 OUTCOMES: tuple[str, ...] = ("succeeded", "failed", "aborted")
+#: The twin's status value judged for the press: the largest push along t since its previous status sample, N.
+PRESS_KEY = "press_force_peak_n"
 #: Shortest trajectory, s.
 MIN_DURATION = 0.1
 
@@ -101,7 +109,7 @@ class ExecuteParams:
     twin_overrides: tuple[str, ...] = ()
     approach_motion: str = "linear"
     pre_grasp_offset: float = 0.05
-    open_margin: float = 0.3
+    open_margin: float = 1.0
     squeeze: float = 0.4
     lift_height: float = 0.1
     press_travel: float = 0.02
@@ -242,6 +250,48 @@ def _wrist_time(A: np.ndarray, B: np.ndarray, p: ExecuteParams) -> float:
     )
 
 
+#: The press is commanded to push with this multiple of ``press_force`` once the pad is on the part.
+PRESS_FORCE_MARGIN = 3.0
+
+
+def servo_stiffness(hand: HandModel) -> np.ndarray:
+    """(n_dof, n_dof) stiffness of the hand's position servos in DOF space, N m/rad (or N/m for a prismatic DOF).
+
+    From the hand model's own MJCF actuators (gain kp, joint or fixed-tendon transmission ``L``): a setpoint
+    ``da`` beyond where a blocked finger stands makes generalised DOF forces ``C^T L^T diag(kp) L C da``.
+    """
+    from stages.sim_scene import _actuator_length_matrix
+
+    model = hand.mj_model
+    adr = np.array([model.jnt_qposadr[mujoco_joint(model, n)] for n in hand.joint_names])
+    L = _actuator_length_matrix(model, adr, hand.meta.model_path.name)
+    C = hand.coupling.detach().cpu().numpy()
+    kp = np.asarray(model.actuator_gainprm[:, 0], dtype=np.float64)
+    LC = L @ C
+    return LC.T @ (kp[:, None] * LC)
+
+
+def mujoco_joint(model: Any, name: str) -> int:
+    """Joint id of ``name`` in a MuJoCo model."""
+    import mujoco
+
+    return int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name))
+
+
+def press_offset(
+    hand: HandModel, J: np.ndarray, own: list[int], t_world: np.ndarray, params: ExecuteParams
+) -> np.ndarray:
+    """(len(own),) DOF offset of the functional finger's own DOF that makes its position servos push the pad along
+    ``t_world`` with ``PRESS_FORCE_MARGIN * press_force`` N once it is blocked on the part (rad).
+
+    The servos' generalised force for a pad force F is ``J^T F`` (``J`` (3, len(own)): pad velocity per own DOF);
+    dividing by their stiffness (:func:`servo_stiffness`) gives the setpoint beyond the blocked pose. Without it a
+    2 cm travel into a rigid trigger asks the Shadow Hand's 0.5-1 N m/rad servos for about 1 N.
+    """
+    K = servo_stiffness(hand)[np.ix_(own, own)]
+    return np.linalg.pinv(K) @ (J.T @ (PRESS_FORCE_MARGIN * params.press_force * t_world))
+
+
 def plan_execution(
     hand: HandModel,
     T_object_palm: np.ndarray,
@@ -286,7 +336,7 @@ def plan_execution(
     J_chain = hand.finger_jacobian(t(q), finger, t(T_world_grasp)).detach().cpu().numpy()
     J = J_chain @ C[chain][:, own]
     a_press = a_close.copy()
-    a_press[own] += params.press_travel * (np.linalg.pinv(J) @ t_world)
+    a_press[own] += params.press_travel * (np.linalg.pinv(J) @ t_world) + press_offset(hand, J, own, t_world, params)
     q_press = q_of(a_press)
 
     approach = T_world_grasp[:3, :3] @ hand.palm_approach.detach().cpu().numpy()
@@ -348,6 +398,9 @@ class ExecutionResult:
         command_topics, command_reasons: (C) strings.
         grasp_index: the row executed. joint_names: (n). robot: the server's description (driver, hand, object).
         hand_name, object_name, object_hash, finger: what was executed.
+        object_time: (O,) s; object_pose: (O, 4, 4) the tool's pose (``object_pose`` topic), robot world frame.
+        twin_time: (K,) s of the status samples with twin figures; twin_lift: (K,) m the tool's lift;
+            twin_press: (K,) N, the largest push on the functional part along t since the previous status sample.
     """
 
     STAGE: ClassVar[str] = "execute"
@@ -383,6 +436,11 @@ class ExecutionResult:
     object_name: str
     object_hash: str
     finger: str
+    object_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    object_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    twin_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_lift: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_press: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> str:
         """One line: outcome, the phases' results, lift and press."""
@@ -423,6 +481,7 @@ class Recorder:
         self.phase = -1
         self.states: list[tuple[float, np.ndarray, np.ndarray, int]] = []
         self.wrist: list[tuple[float, np.ndarray]] = []
+        self.objects: list[tuple[float, np.ndarray]] = []
         self.commands: list[tuple[float, str, int, int]] = []
         self.acks: dict[tuple[str, int], Any] = {}
         self.status_during: list[tuple[int, Any]] = []
@@ -432,6 +491,8 @@ class Recorder:
             self.states.append((sample.received - self.t0, sample.q, sample.qd, self.phase))
         elif kind == "wrist_pose":
             self.wrist.append((sample.received - self.t0, sample.T))
+        elif kind == "object_pose":
+            self.objects.append((sample.received - self.t0, sample.T))
         elif kind == "status":
             self.status_during.append((self.phase, sample))
         elif kind == "ack" and sample.seq is not None:
@@ -576,26 +637,60 @@ def _judge(recorder: Recorder, params: ExecuteParams) -> tuple[bool | None, bool
     lift = lift_samples[-1].number("object_lift_m") if lift_samples else float("nan")
     touching = lift_samples[-1].number("hand_object_bodies", 0) if lift_samples else 0
     lifted = bool(lift >= 0.5 * params.lift_height and touching >= 2) if lift_samples else False
-    force = max((s.number("press_force_n", 0.0) for s in act_samples), default=float("nan"))
+    force = max((s.number(PRESS_KEY, s.number("press_force_n", 0.0)) for s in act_samples), default=float("nan"))
     pressed = bool(force >= params.press_force) if act_samples else False
     return lifted, pressed, float(lift), float(force)
 
 
-def select_grasp(grasps: GraspSet, index: int | None) -> int:
-    """The row to execute: ``index``, or the planner's best (``best_index()`` when the artifact has it, else 0).
+#: Preference tiers of :func:`select_grasp` with the simulate stage's results (names for the log).
+SIM_TIERS: tuple[str, ...] = ("passed the simulate stage", "passed its lift and press", "simulated")
+
+
+def select_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> int:
+    """The row to execute (:func:`choose_grasp` without its reason)."""
+    return choose_grasp(grasps, index, sim)[0]
+
+
+def choose_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> tuple[int, str]:
+    """The row to execute and why (one phrase).
+
+    ``index`` if given. Otherwise, with the simulate stage's results ``sim`` of the same grasps
+    (:class:`stages.artifacts.SimResults`), the first tier of :data:`SIM_TIERS` that has rows: those that passed
+    every check, else those whose lift and functional press passed, else every row not rejected; within the tier,
+    the lowest energy (``grasps.energy`` when the artifact has it) or the first row. Without ``sim``: the
+    planner's best (``best_index()`` when the artifact has it), else row 0.
 
     Raises:
-        StageInputError: ``index`` out of range or no grasps.
+        StageInputError: ``index`` out of range, no grasps, or ``sim`` of other grasps.
     """
     G = len(np.asarray(grasps.T_object_palm))
     if G == 0:
         raise StageInputError("no grasps to execute: the plan stage returned none")
-    if index is None:
-        best = getattr(grasps, "best_index", None)
-        return int(best()) if callable(best) else 0
-    if not 0 <= index < G:
-        raise StageInputError(f"execute.grasp = {index}: expected a row in 0..{G - 1}")
-    return index
+    if index is not None:
+        if not 0 <= index < G:
+            raise StageInputError(f"execute.grasp = {index}: expected a row in 0..{G - 1}")
+        return index, f"row {index} as asked (execute.grasp)"
+    if sim is not None:
+        passed = np.asarray(sim.passed, dtype=bool)
+        if len(passed) != G or sim.object_hash != grasps.object_hash or sim.hand_name != grasps.hand_name:
+            raise StageInputError(
+                f"the simulate results are of {len(passed)} grasps of {sim.object_name!r} x {sim.hand_name!r}, not of "
+                f"these {G} of {grasps.object_name!r} x {grasps.hand_name!r}: rerun stages=[simulate]"
+            )
+        tiers = (
+            passed,
+            np.asarray(sim.lift_ok, dtype=bool) & np.asarray(sim.press_ok, dtype=bool),
+            ~np.asarray(sim.rejected, dtype=bool),
+        )
+        energy = np.asarray(getattr(grasps, "energy", np.zeros(G)), dtype=np.float64)
+        for name, rows in zip(SIM_TIERS, tiers, strict=True):
+            if rows.any():
+                idx = np.nonzero(rows)[0]
+                g = int(idx[np.argmin(energy[idx])])
+                return g, f"{name}: {int(rows.sum())} of {G}"
+        raise StageInputError(f"none of the {G} grasps could be simulated (all rejected): nothing to execute")
+    best = getattr(grasps, "best_index", None)
+    return (int(best()), "the planner's best") if callable(best) else (0, "row 0")
 
 
 def run(
@@ -608,6 +703,7 @@ def run(
     object_cfg: Mapping[str, Any],
     finger: str | None = None,
     log: Callable[[str], None] = print,
+    sim: Any = None,
 ) -> ExecutionResult:
     """Execute one of ``grasps`` on the robot of ``link_cfg`` (the ``hardware`` config), or on a twin.
 
@@ -617,9 +713,11 @@ def run(
         obj, hand: the tool and the hand. hand_cfg, object_cfg: their config subtrees (for the twin server).
         finger: functional finger (role or name); default the object's role.
         log: where phase lines go.
+        sim: the simulate stage's results of the same grasps (:class:`stages.artifacts.SimResults`), or None;
+            with them the grasp executed is one that passed the simulation (:func:`select_grasp`).
 
     Raises:
-        StageInputError: grasps of another object, hand or finger, or a bad row.
+        StageInputError: grasps of another object, hand or finger, a bad row, or simulate results of other grasps.
         LinkError: the robot is not reachable, refuses the credentials, or does not answer.
     """
     from hardware.client import RobotClient
@@ -633,7 +731,7 @@ def run(
             f"the grasps are for {grasps.object_name!r} x {grasps.hand_name!r} finger {grasps.finger!r}, not "
             f"{obj.name!r} x {hand.name!r} finger {finger!r}: rerun stages=[plan]"
         )
-    g = select_grasp(grasps, params.grasp)
+    g, why = choose_grasp(grasps, params.grasp, sim)
     T_object_palm = np.asarray(grasps.T_object_palm, dtype=np.float64)[g]
     q_grasp = np.asarray(grasps.joints, dtype=np.float64)[g]
     link = LinkSettings.from_config(link_cfg)
@@ -677,7 +775,7 @@ def run(
                 hand, T_object_palm, q_grasp, finger, obj.function_direction, client.object_pose.T,
                 client.wrist_pose.T, client.joint_state.q, params,
             )
-            log(f"  executing grasp {g} on {desc.get('driver', '?')} ({link.endpoint}, prefix {link.prefix})")
+            log(f"  executing grasp {g} ({why}) on {desc.get('driver', '?')} ({link.endpoint}, prefix {link.prefix})")
             status, reasons, start, seconds, abort = execute(plan, client, params, recorder, log)
             robot = {k: desc.get(k) for k in ("driver", "hand", "object", "finger")}
         finally:
@@ -705,6 +803,7 @@ def _result(
     n = len(plan.joint_names)
     states = rec.states
     acks = [rec.acks.get((c[1], c[2])) for c in rec.commands]
+    twin = [s for _, s in rec.status_during if "object_lift_m" in s.values]
     return ExecutionResult(
         outcome=outcome,
         reason=reason,
@@ -736,4 +835,9 @@ def _result(
         object_name=obj.name,
         object_hash=obj.content_hash(),
         finger=finger,
+        object_time=np.array([o[0] for o in rec.objects], dtype=np.float64),
+        object_pose=np.array([o[1] for o in rec.objects], dtype=np.float64).reshape(-1, 4, 4),
+        twin_time=np.array([s.received - rec.t0 for s in twin], dtype=np.float64),
+        twin_lift=np.array([s.number("object_lift_m") for s in twin], dtype=np.float64),
+        twin_press=np.array([s.number(PRESS_KEY, s.number("press_force_n")) for s in twin], dtype=np.float64),
     )

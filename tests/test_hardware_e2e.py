@@ -8,12 +8,13 @@ simulation confirms), so these tests build their grasps themselves, deterministi
   the spray's neck) at a given azimuth, height and sideways shift; the palm moved toward the axis
   until it is 2 mm off the surface (collision spheres against the tool's signed distance grid),
   then every finger closed onto the tool by GraspIt's auto-grasp (:func:`stages.autograsp.close_fingers`).
-  The parameters per tool were picked by a search over that family (the functional finger's pad in
-  front of the functional part, facing t) and the twin's verdict.
+  The parameters per tool were picked by a search over that family: the functional finger's pad on the
+  functional part (within 4 mm) and facing t (cosine > 0.5), then the simulate stage's lift and press.
 - :func:`cylinder_grasp`: a power grasp of a cylinder lying under the palm, whose functional part
   is the patch under the functional finger's pad (the tool is built around the grasp).
 
-Each test asserts that every phase reached its goal and reads the twin's verdicts (lift, press).
+Each test asserts that every phase reached its goal and reads the twin's verdicts (lift, press). The cylinder's
+execution is also written as a rerun recording (pipeline/execution_views.py) and read back.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import trimesh
 from hardware.robot import compose_robot
 from pipeline.config import compose
 from stages import execute
+from stages.artifacts import SimResults
 from stages.autograsp import close_fingers
 from stages.hand_model import HandModel
 from stages.object_geometry import SDFGrid
@@ -38,7 +40,8 @@ from stages.object_model import ObjectModel, load_object
 from stages.reach import resolve_functional_finger
 from stages.sample import SampleParams
 from stages.sample import run as run_sample
-from stages.simulate import closing_signs
+from stages.simulate import GraspInput, SimulateParams, closing_signs
+from stages.simulate import run as run_simulate
 
 
 @dataclass(frozen=True)
@@ -151,18 +154,25 @@ def cylinder_grasp(
 
 
 def run_on_twin(
-    hand_cfg: dict[str, Any], obj_cfg: dict[str, Any], T: np.ndarray, q: np.ndarray, cache: Path, **params: Any
+    hand_cfg: dict[str, Any], obj_cfg: dict[str, Any], T: np.ndarray, q: np.ndarray, cache: Path,
+    sim: SimResults | None = None, **params: Any
 ) -> execute.ExecutionResult:
+    """Execute the grasp ``T`` (4, 4), ``q`` (n,), or the rows ``T`` (G, 4, 4), ``q`` (G, n) with the simulate
+    stage's results ``sim`` of them, on a twin the execute stage starts; prints the phases."""
     hand = HandModel.load(hand_cfg["metadata"])
     obj = load_object(obj_cfg)
     finger = resolve_functional_finger(hand, obj, None)
-    grasps = PlanLike(T[None], q[None], finger, obj.name, obj.content_hash(), hand.name)
+    T, q = np.asarray(T).reshape(-1, 4, 4), np.asarray(q).reshape(-1, hand.n_joints)
+    grasps = PlanLike(T, q, finger, obj.name, obj.content_hash(), hand.name)
     lines: list[str] = []
     t0 = time.monotonic()
     # Nominal speeds near the twin's limits (conf/hardware/robot.yaml) keep the tests short.
     fast = {"joint_speed": 2.8, "joint_acceleration": 28.0, "wrist_speed": 0.29, "wrist_acceleration": 1.9}
     params = {**fast, **params}
-    result = execute.run(execute.ExecuteParams(twin_overrides=(f"twin.cache_dir={cache}",), **params), compose_robot([])["hardware"], grasps, obj, hand, hand_cfg, obj_cfg, log=lines.append)
+    result = execute.run(
+        execute.ExecuteParams(twin_overrides=(f"twin.cache_dir={cache}",), **params), compose_robot([])["hardware"],
+        grasps, obj, hand, hand_cfg, obj_cfg, log=lines.append, sim=sim,
+    )
     print(f"\n{obj.name} x {hand.name}: {time.monotonic() - t0:.1f} s\n" + "\n".join(lines) + "\n  " + result.summary())
     return result
 
@@ -182,18 +192,120 @@ def cache(request: pytest.FixtureRequest) -> Path:
     return Path(request.config.cache.mkdir("funcgrasp_coacd"))
 
 
-def test_cylinder_power_grasp_is_lifted_and_pressed(cache: Path, tmp_path: Path) -> None:
-    """A Shadow Hand Lite power grasp of a 5 cm cylinder (the index finger's patch is the functional part): every
-    phase reaches its goal, the twin sees the tool lifted and the patch pressed."""
-    hand_name, finger, radius, shift, rest, params = "shadow", "ff", 0.025, 0.02, "origin", {}
+@pytest.fixture(scope="module")
+def cylinder_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[execute.ExecutionResult, HandModel,
+                                                                                ObjectModel]:
+    """A Shadow Hand Lite power grasp of a 5 cm cylinder executed on the twin (the index finger's patch is the
+    functional part): the result, the hand and the tool."""
+    hand_name, finger, radius, shift, rest = "shadow", "ff", 0.025, 0.02, "origin"
     hand_cfg = compose([f"+hand={hand_name}"])["hand"]
     hand = HandModel.load(hand_cfg["metadata"])
-    spec, T, q = cylinder_grasp(hand, finger, radius, shift, rest, tmp_path)
-    result = run_on_twin(hand_cfg, spec, T, q, cache, **params)
+    spec, T, q = cylinder_grasp(hand, finger, radius, shift, rest, tmp_path_factory.mktemp("cylinder"))
+    return run_on_twin(hand_cfg, spec, T, q, cache), hand, load_object(spec)
+
+
+def test_cylinder_power_grasp_is_lifted_and_pressed(
+    cylinder_run: tuple[execute.ExecutionResult, HandModel, ObjectModel],
+) -> None:
+    """Every phase reaches its goal, the twin sees the tool lifted and the patch pressed."""
+    result = cylinder_run[0]
     check_execution(result)
     assert result.outcome == "succeeded", result.summary()
     assert result.lifted and result.lift_height > 0.05
     assert result.pressed and result.press_force >= 1.0
+    # The logged tool poses: at rest on the fixture before the lift, 10 cm higher (the lift) by its end.
+    i_lift = execute.PHASES.index("lift")
+    t_lift = result.phase_start[i_lift]
+    before = result.object_pose[result.object_time < t_lift]
+    after = result.object_pose[result.object_time > t_lift + result.phase_seconds[i_lift]]
+    assert len(before) > 10 and np.abs(before[:, :3, 3] - before[0, :3, 3]).max() < 0.002
+    assert after[0, 2, 3] - before[0, 2, 3] == pytest.approx(0.1, abs=0.02)
+    # The press verdict is the largest of the twin's press figures logged during actuate.
+    i_act = execute.PHASES.index("actuate")
+    t0, t1 = result.phase_start[i_act], result.phase_start[i_act + 1]
+    during = (result.twin_time >= t0) & (result.twin_time < t1)
+    assert during.sum() >= 2 and result.twin_press[during].max() == pytest.approx(result.press_force, abs=1e-9)
+
+
+def read_rrd(path: Path) -> dict[str, Any]:
+    """Entity path -> its rows as a pyarrow table ("<entity>:static" for static rows)."""
+    from collections import defaultdict
+
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    assert len(reader.recordings()) == 1
+    batches: dict[str, list[Any]] = defaultdict(list)
+    for chunk in reader.stream().to_chunks():
+        batches[chunk.entity_path + (":static" if chunk.is_static else "")].append(chunk.to_record_batch())
+    return {entity: pa.Table.from_batches(b) for entity, b in batches.items()}
+
+
+def test_execution_recording_holds_joints_phases_wrist_and_posed_hand(
+    cylinder_run: tuple[execute.ExecutionResult, HandModel, ObjectModel], tmp_path: Path,
+) -> None:
+    """The .rrd of the cylinder execution read back: every joint's series, the phases with their status, the palm's
+    path and poses, and the hand bodies posed where the hand model's own kinematics puts them."""
+    import pyarrow as pa
+    import rerun as rr
+
+    from pipeline.execution_views import TIMELINE, joint_entity, write_execution_recording
+
+    result, hand, obj = cylinder_run
+    path = write_execution_recording(tmp_path / "rec" / "execution.rrd", result, hand, obj)
+    tables = read_rrd(path)
+
+    def seconds(table: pa.Table) -> np.ndarray:
+        return table.column(TIMELINE).cast(pa.int64()).to_numpy() / 1e9
+
+    def column(table: pa.Table, name: str) -> np.ndarray:
+        return np.array(table.column(name).to_pylist(), dtype=np.float64).reshape(table.num_rows, -1)
+
+    # Joint series: one entity per joint, every state sample at its time.
+    for j, name in enumerate(result.joint_names):
+        table = tables["/" + joint_entity(name)]
+        order = np.argsort(seconds(table), kind="stable")
+        assert np.allclose(seconds(table)[order], result.state_time, atol=1e-9)
+        assert np.allclose(column(table, "Scalars:scalars")[order, 0], result.state_q[:, j])
+    # Phases: one line each at its start, with its status.
+    phases = tables["/phase"]
+    texts = phases.column("TextLog:text").to_pylist()
+    assert [t[0].split(":")[0] for t in texts] == list(execute.PHASES)
+    assert all(": ok in " in t[0] for t in texts)
+    assert np.allclose(np.sort(seconds(phases)), result.phase_start, atol=1e-9)
+    assert tables["/commands"].num_rows == len(result.command_seq)
+    # The wrist: its path (static) and its poses.
+    path_rows = tables["/world/wrist/path:static"]
+    strip = np.array(path_rows.column("LineStrips3D:strips").to_pylist()[0][0], dtype=np.float64)
+    assert np.allclose(strip, result.wrist_pose[:, :3, 3], atol=1e-6)
+    # The palm body of the posed hand sits at the wrist's pose nearest in time; a fingertip where HandModel's
+    # forward kinematics (torch, independent of MuJoCo's) puts it.
+    palm = tables["/world/hand/" + rr.escape_entity_path_part(hand.meta.palm.body)]
+    k = np.argsort(seconds(palm), kind="stable")
+    t_palm, p_palm = seconds(palm)[k], column(palm, "Transform3D:translation")[k]
+    near = np.abs(result.wrist_time[None, :] - result.state_time[:, None]).argmin(1)
+    assert np.allclose(t_palm, result.state_time, atol=1e-9)
+    assert np.allclose(p_palm, result.wrist_pose[near, :3, 3], atol=1e-6)
+    tip_body = hand.tree.body_names[int(hand.pad_body[hand.finger_index(result.finger)])]
+    tip = tables["/world/hand/" + rr.escape_entity_path_part(tip_body)]
+    k = np.argsort(seconds(tip), kind="stable")
+    p_tip = column(tip, "Transform3D:translation")[k]
+    b = hand.tree.body_names.index(tip_body)
+    for i in (0, len(result.state_time) // 2, len(result.state_time) - 1):
+        poses = hand.forward(torch.as_tensor(result.state_q[i]), torch.as_tensor(result.wrist_pose[near[i]]))
+        expected = poses.transform_points(torch.tensor([b]), torch.zeros(1, 3, dtype=hand.dtype))[0].numpy()
+        assert np.allclose(p_tip[i], expected, atol=1e-6)
+    assert any(e.startswith(f"/world/hand/{rr.escape_entity_path_part(tip_body)}/") for e in tables)
+    # The tool: its mesh (static) and its poses; the twin's figures; the summary.
+    assert "/world/object/mesh:static" in tables
+    assert tables["/world/object"].num_rows == len(result.object_time) > 10
+    assert tables["/twin/press_force_n"].num_rows == len(result.twin_time)
+    assert result.outcome in tables["/summary:static"].column("TextLog:text").to_pylist()[0][0]
+    # Another hand's result is refused in one line.
+    barrett = HandModel.load(compose(["+hand=barrett"])["hand"]["metadata"])
+    with pytest.raises(ValueError, match="not of hand 'barrett'"):
+        write_execution_recording(tmp_path / "x.rrd", result, barrett, obj)
 
 
 #: A grasp of the tall trigger spray with the Barrett from the reach stage (its palm placement and f1 configuration
@@ -209,21 +321,43 @@ SPRAY_BARRETT_Q = np.array([1.2535525996822536, 0.25334624351505053, 0.084448663
                             0.25645263671875007, 0.08548412675537112])
 
 
+#: The grasps of the paper's objects (:func:`wrap_grasp` parameters: grip axis centre (x, y) m, azimuth deg, up,
+#: palm height m, shift m, rest). Row 0 of each is a grasp the twin lifts but whose functional finger ends off the
+#: trigger (the earlier choice), row 1 one the simulate stage passes; the execute stage must pick row 1.
+WRAPS: dict[str, tuple[tuple[Any, ...] | None, tuple[Any, ...]]] = {
+    # The drill's grip (axis near x = -0.09 m, raked 15 deg); row 1's palm sits further back and turned 10 deg
+    # toward the grip's rear, so the index finger reaches round to the trigger's face and the hand holds the tool's
+    # 1.03 kg within 1 cm and 4 deg.
+    "drill_shadow": (((-0.09, 0.0), 270.0, 1, 0.131, -0.02, "origin"), ((-0.135, 0.0), 260.0, 1, 0.131, 0.0, "origin")),
+    # Row 0: the reach stage's grasp above (None). Row 1: the spray's head from behind (the palm at -x, the fingers
+    # round the neck, f1 hooked round the trigger's face).
+    "spray_barrett": (None, ((0.0, 0.0), 180.0, 1, 0.17, 0.0, "zero")),
+}
+#: Execute parameters per case. The Barrett's fingertips stay curled at zero flexion, so a wrap of the spray's neck
+#: is reached along the palm's approach axis from 2 cm only: from 3 cm back f2's tip is 4.7 mm inside the neck (5 cm:
+#: 14 mm, three fingertips), so the straight approach starts 2 cm out (the pregrasp transit is the arm's).
+EXECUTE: dict[str, dict[str, Any]] = {"drill_shadow": {}, "spray_barrett": {"pre_grasp_offset": 0.02}}
+
+
 @pytest.mark.parametrize("case", ["drill_shadow", "spray_barrett"])
-def test_drill_and_spray_run_every_phase_and_the_twin_judges_lift_and_press(case: str, cache: Path) -> None:
-    """The paper's objects: the 1.03 kg drill with the Shadow Hand Lite (a wrap of its grip), the tall spray with the
-    Barrett. Both are lifted; the press is judged and reported (with these grasps the functional finger does not stay
-    on the trigger once the tool is lifted: see the printed verdicts)."""
+def test_drill_and_spray_are_lifted_and_pressed_with_the_grasp_the_simulation_passed(case: str, cache: Path) -> None:
+    """The paper's objects: the 1.03 kg drill with the Shadow Hand Lite, the tall spray with the Barrett. Two grasps
+    each go through the simulate stage; the execute stage picks the one whose lift and press passed there, and on the
+    twin the tool is lifted and the trigger pressed with at least the configured force along t."""
     obj_name, hand_name = case.split("_")
     cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
-    if case == "drill_shadow":
-        hand, obj = HandModel.load(cfg["hand"]["metadata"]), load_object(cfg["object"])
-        T, q = wrap_grasp(hand, obj, center=(-0.09, 0.0), azimuth_deg=270.0, up=1, height=0.131, shift=-0.02,
-                          rest="origin")
-    else:
-        T, q = SPRAY_BARRETT_T, SPRAY_BARRETT_Q
-    result = run_on_twin(cfg["hand"], cfg["object"], T, q, cache)
+    hand, obj = HandModel.load(cfg["hand"]["metadata"]), load_object(cfg["object"])
+    rows = [(SPRAY_BARRETT_T, SPRAY_BARRETT_Q) if w is None else wrap_grasp(hand, obj, *w) for w in WRAPS[case]]
+    T, q = np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows])
+    sim = run_simulate(SimulateParams(), [GraspInput(T[g], q[g]) for g in range(len(T))], obj, hand, None, cache)
+    print(f"\nsimulate: lift {sim.lift_ok.tolist()} ({np.round(100 * sim.lift_deviation, 2).tolist()} cm), press "
+          f"{sim.press_ok.tolist()} ({np.round(sim.press_force, 2).tolist()} N), passed {sim.passed.tolist()}")
+    assert sim.lift_ok[1] and sim.press_ok[1]
+    assert not (sim.lift_ok[0] and sim.press_ok[0])  # the earlier grasp: its finger is not on the trigger
+    params = execute.ExecuteParams()
+    result = run_on_twin(cfg["hand"], cfg["object"], T, q, cache, sim=sim, **EXECUTE[case])
     check_execution(result)
+    assert result.grasp_index == 1
     assert result.lifted and result.lift_height > 0.05, result.summary()
-    assert result.pressed is not None and np.isfinite(result.press_force)
-    assert result.outcome == ("succeeded" if result.pressed else "failed")
+    assert result.pressed and result.press_force >= params.press_force, result.summary()
+    assert result.outcome == "succeeded"

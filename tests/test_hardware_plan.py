@@ -4,6 +4,9 @@ computation of where the pad and palm go), not against the planner's own formula
 
 from __future__ import annotations
 
+import dataclasses
+
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -17,7 +20,7 @@ from stages.hand_model import HandModel
 
 EXECUTE_CFG = {
     "grasp": None, "start_twin": True, "twin_overrides": [], "approach_motion": "linear", "pre_grasp_offset": 0.05,
-    "open_margin": 0.3, "squeeze": 0.4, "lift_height": 0.1, "press_travel": 0.02, "joint_speed": 1.5,
+    "open_margin": 1.0, "squeeze": 0.4, "lift_height": 0.1, "press_travel": 0.02, "joint_speed": 1.5,
     "joint_acceleration": 15.0, "wrist_speed": 0.25, "wrist_angular_speed": 1.0, "wrist_acceleration": 1.0,
     "wrist_angular_acceleration": 6.0, "joint_tolerance": 0.05, "wrist_tolerance": 0.01, "wrist_angle_tolerance": 0.05,
     "settle_speed": 0.1, "ack_timeout": 1.0, "goal_margin": 1.5, "link_timeout": 0.5, "heartbeat_period": 0.05,
@@ -75,7 +78,32 @@ def test_phases_against_forward_kinematics() -> None:
     assert moved.any() and set(np.nonzero(moved)[0]) <= ff_joints
     d = pad(ph["actuate"].q) - pad(ph["close"].q)
     assert d @ t_world / np.linalg.norm(d) > 0.95
-    assert np.linalg.norm(d) == pytest.approx(0.02, rel=0.25)
+    # Of which press_travel reaches the part (the plan without a press force), and the rest makes the hand's own
+    # MuJoCo servos push the pad along t with PRESS_FORCE_MARGIN x press_force once it is blocked there.
+    free_plan = execute.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q,
+                                       dataclasses.replace(params, press_force=0.0))
+    q_reach = free_plan.phases[execute.PHASES.index("actuate")].q
+    d_reach = pad(q_reach) - pad(ph["close"].q)
+    assert d_reach @ t_world / np.linalg.norm(d_reach) > 0.95
+    assert np.linalg.norm(d_reach) == pytest.approx(0.02, rel=0.25)
+    model = hand.mj_model
+    data = mujoco.MjData(model)
+    adr = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in hand.joint_names]
+    data.qpos[adr] = ph["actuate"].q
+    mujoco.mj_fwdPosition(model, data)
+    data.ctrl[:] = data.actuator_length  # the servos' setpoints: the actuate target
+    data.qpos[adr] = q_reach  # the pad blocked where it reached the part
+    data.qvel[:] = 0.0
+    mujoco.mj_fwdPosition(model, data)
+    mujoco.mj_fwdActuation(model, data)
+    dof = [model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in hand.joint_names]
+    C = hand.coupling.numpy()
+    own = execute.own_dofs(hand, "ff")
+    Q = C[:, own].T @ data.qfrc_actuator[dof]  # generalised forces on the finger's own DOF, at the blocked pose
+    chain = hand.finger_joints["ff"]
+    J = hand.finger_jacobian(t(q_reach), "ff", t(T_grasp)).numpy() @ C[chain][:, own]
+    F = np.linalg.lstsq(J.T, Q, rcond=None)[0]  # the pad force the servos' torques balance (Q = J^T F)
+    assert F @ t_world == pytest.approx(execute.PRESS_FORCE_MARGIN * params.press_force, rel=0.1)
     # Close: the holding fingers close (their contacts move along the outward normals), the functional one stays.
     assert np.allclose(ph["close"].q[sorted(ff_joints)], q[sorted(ff_joints)])
     c0 = hand.contacts(t(ph["preshape"].q), t(T_grasp))

@@ -79,9 +79,11 @@ def test_execute_runs_every_time_and_each_run_is_a_record(runs: tuple[Path, list
 def test_execute_runs_the_grasp_that_passed_simulation(runs: tuple[Path, list, list[Path]]) -> None:
     _, results, _ = runs
     sim, done = results[0].artifacts["simulate"], results[0].artifacts["execute"]
-    passed = np.flatnonzero(sim.passed)
-    expected = int(passed[0]) if len(passed) else results[0].artifacts["plan"].best_index()
-    assert done.grasp_index == expected
+    energy = results[0].artifacts["plan"].energy
+    # The lowest-energy grasp of the best tier the simulation offers: passed, else lift and press, else simulated.
+    tiers = [sim.passed, sim.lift_ok & sim.press_ok, ~sim.rejected]
+    rows = next(np.flatnonzero(t) for t in tiers if t.any())
+    assert done.grasp_index == rows[np.argmin(energy[rows])]
     assert done.hand_name == "shadow_lite" and done.object_name == "remote_slim" and done.finger == "th"
     assert done.robot["driver"] == "mujoco_twin" and done.command_accepted.all()
     # The robot either ran every phase or stopped at the first that failed and skipped the rest, saying why
@@ -107,6 +109,7 @@ def test_the_run_folder_holds_the_log_and_no_execution_key(runs: tuple[Path, lis
         assert len(commands) == len(done.command_seq) and len(states) == len(done.state_time)
         assert np.allclose([s["q"] for s in states], done.state_q, atol=1e-6)
         assert "execute" not in json.loads((run_dir / "keys.json").read_text())  # DVC's receipt stays deterministic
+        assert (run_dir / "execute_remote_slim_shadow_lite.rrd").stat().st_size > 10_000
         summary = json.loads((run_dir / "summary.json").read_text())
         assert summary["stages"][-1]["name"] == "execute" and done.outcome in summary["stages"][-1]["summary"]
     # Upstream keys are the same in both runs: the receipts are identical.
