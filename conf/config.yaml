@@ -81,6 +81,9 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
   functional_distance: 0.005    # functional grasp: pad to the functional part, m
   functional_angle_deg: 30.0    # functional grasp: pad normal to t, degrees
   max_penetration: 0.002    # functional grasp: deepest penetration, m
+  holding_retries: 16       # functional grasps without holding force closure: re-close from this many perturbed
+                            # holding postures (DOF not driving the functional finger), keep the best (0: off)
+  retry_spread: 0.3         # rad, half-width of those perturbations
 
 simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py, sim_scene.py); s, m, N, rad
   timestep: 0.002

@@ -15,12 +15,19 @@ table): a DOF *closes* a finger when
 
 Closing (batched over grasps, every grasp and finger in lockstep): every closing
 DOF of every finger not kept moves ``step`` rad toward its closing limit. A
-finger's *gap* is the smallest SDF distance minus radius over the collision
-spheres on the bodies its closing joints move. A step that leaves the gap above
-``-touch`` is taken; a step that would push it below ``-touch`` is bisected
-(on the fraction of the step) to the gap's zero, to within ``step / 2**12``. A finger stops
-when its gap is at most ``touch`` (it touches) or all its closing DOF are at their
-limits; a finger that already touches at the start does not move. So closing never
+DOF's *gap* is the smallest SDF distance minus radius over the collision spheres
+on the bodies its joints move, a finger's gap the smallest over its closing DOF.
+A step that leaves the finger's gap above ``-touch`` is taken; a step that would
+push it below ``-touch`` is bisected (on the fraction of the finger's step) to the
+gap's zero, to within ``step / 2**12``. By default a finger stops as a whole when
+its gap is at most ``touch`` (it touches) and each DOF at its limit. With
+``per_dof`` (GraspIt's auto-grasp, which the planner uses), a DOF stops when a link
+it moves touches (its own gap is at most ``touch``) or it reaches its limit, so
+the links beyond a touching link keep closing and wrap the object: a Shadow
+finger whose proximal phalanx touches first stops J3 while J0 curls the middle
+and distal phalanges on (a finger with one DOF, as the Barrett's, stops as a
+whole either way). A DOF (or, by default, a finger) whose links already touch at
+the start does not move. So closing never
 creates penetration beyond ``touch`` as seen by the SDF grid (the grid's own
 interpolation error comes on top). Collisions between the hand's own links are
 not checked: with nothing in reach every finger closes to its limit, given
@@ -148,6 +155,7 @@ def close_fingers(
     touch: float = 0.0002,
     max_steps: int = 300,
     contact_distance: float = 0.002,
+    per_dof: bool = False,
 ) -> AutoGraspResult:
     """Close every finger not in ``keep_fingers`` onto the object until it touches or hits its limits.
 
@@ -164,6 +172,8 @@ def close_fingers(
             radius is at most ``touch``, and closing never brings it below ``-touch``.
         max_steps: most closing steps (a finger still moving after them stops where it is).
         contact_distance: a virtual contact counts when its |SDF distance| is at most this, metres.
+        per_dof: each closing DOF stops when a link it moves touches (GraspIt); False: a finger
+            stops as a whole when any of its links touches.
 
     Returns:
         The closed joint values and the contacts, see :class:`AutoGraspResult`. Only the joints
@@ -195,6 +205,16 @@ def close_fingers(
                 direction[f, c.dof] = float(c.direction)
     closes = direction.abs().sum(dim=1) > 0  # (F,)
     limit = torch.where(direction > 0, hand.a_upper, hand.a_lower)  # closing limit per finger and DOF
+    # The closing DOF of the fingers that close, one row each: DOF index, finger, spheres its joints move.
+    rows = [(c.dof, f) for f, name in enumerate(hand.finger_names) if f not in kept for c in closing[name]]
+    dof_index = torch.tensor([d for d, _ in rows], dtype=torch.long, device=dev)
+    dof_finger = torch.tensor([f for _, f in rows], dtype=torch.long, device=dev)
+    dof_masks = torch.zeros(len(rows), len(hand.sphere_body), dtype=torch.bool, device=dev)  # (K, S)
+    for k, (d, _) in enumerate(rows):
+        moved = hand.tree.moves[:, torch.nonzero(hand.coupling[:, d]).flatten()].any(dim=1)  # (n_bodies,)
+        dof_masks[k] = moved[hand.sphere_body]
+    finger_of_dof = torch.nn.functional.one_hot(dof_finger, n_fingers).to(torch.bool).T if rows else (
+        torch.zeros(n_fingers, 0, dtype=torch.bool, device=dev))  # (F, K)
 
     q0 = q.to(device=dev, dtype=dt)
     T = T_object_palm.to(device=dev, dtype=dt)
@@ -207,13 +227,29 @@ def close_fingers(
     # Only spheres that closing moves are queried (the palm's are most of them and never move).
     used = torch.nonzero(masks.any(dim=0)).flatten()
     masks, radius = masks[:, used], hand.sphere_radius[used]
+    dof_masks = dof_masks[:, used]
     body, center = hand.sphere_body[used], hand.sphere_center[used]
 
-    def gaps(a: torch.Tensor) -> torch.Tensor:
-        """Per-finger gap (B, F): min over its spheres of SDF distance minus radius, metres."""
-        d, _ = sdf(hand.forward(joints(a), T).transform_points(body, center))
+    def gaps(a: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-finger gap (B, F) and per-closing-DOF gap (B, K): min over the spheres they move of
+        SDF distance minus radius, metres; with ``rows`` (R,), ``a`` (R, n_dof) holds those grasps only."""
+        if rows is None:
+            q_now, T_now = joints(a), T
+        else:
+            q_now, T_now = q0[rows] + (a - a0[rows]) @ hand.coupling.T, T[rows]
+        d, _ = sdf(hand.forward(q_now, T_now).transform_points(body, center))
         clearance = (d - radius).unsqueeze(1)  # (B, 1, S)
-        return torch.where(masks, clearance, torch.inf).amin(dim=-1)
+        per_finger = torch.where(masks, clearance, torch.inf).amin(dim=-1)
+        return per_finger, torch.where(dof_masks, clearance, torch.inf).amin(dim=-1)
+
+    def finger_any(x: torch.Tensor) -> torch.Tensor:
+        """(B, F): some closing DOF of the finger is set in ``x`` (B, K)."""
+        return (x.unsqueeze(1) & finger_of_dof.unsqueeze(0)).any(dim=-1)
+
+    def dof_vector(x: torch.Tensor) -> torch.Tensor:
+        """(B, n_dof) float: the closing-DOF flags ``x`` (B, K) at their DOF."""
+        out = torch.zeros(x.shape[0], hand.n_dof, dtype=dt, device=dev)
+        return out.index_copy(1, dof_index, x.to(dt)) if len(dof_index) else out
 
     def remaining(a: torch.Tensor) -> torch.Tensor:
         """Per-finger distance (B, F, n_dof) each closing DOF may still move toward its limit, >= 0 rad."""
@@ -221,39 +257,56 @@ def close_fingers(
         # Rounding can leave a DOF an ulp short of its limit: that counts as at the limit.
         return torch.where(left > LIMIT_TOL, left, 0.0)
 
+    def stop_gap(g_f: torch.Tensor, g_k: torch.Tensor) -> torch.Tensor:
+        """(B, K): the gap that stops each closing DOF: its own (per_dof) or its finger's."""
+        return g_k if per_dof else g_f[:, dof_finger]
+
+    def left_k(a: torch.Tensor) -> torch.Tensor:
+        """(B, K): closing DOF not yet at their closing limits."""
+        return remaining(a)[:, dof_finger, dof_index] > 0
+
     a = a0.clone()
-    moving = closes.expand(q0.shape[0], -1).clone()  # (B, F)
+    B = q0.shape[0]
+    moving_k = torch.ones(B, len(rows), dtype=torch.bool, device=dev)  # (B, K)
+    moving = closes.expand(B, -1).clone()  # (B, F)
     touched = torch.zeros_like(moving)
     if bool(moving.any()):
-        start = gaps(a) <= touch
-        touched = moving & start
-        moving &= ~start & (remaining(a).sum(-1) > 0)
+        g_f, g_k = gaps(a)
+        touched = moving & (g_f <= touch)
+        moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
+        moving = finger_any(moving_k)
     for _ in range(max_steps):
         if not bool(moving.any()):
             break
-        # Each DOF moves a full step or up to its limit, never backward (DOF past a limit stay put).
+        # Each moving DOF moves a full step or up to its limit, never backward (DOF past a limit stay put).
         delta = direction * torch.minimum(remaining(a), torch.tensor(step, dtype=dt, device=dev))  # (B, F, n_dof)
-        delta = delta * moving.unsqueeze(-1)
+        delta = delta * dof_vector(moving_k).unsqueeze(1)
 
         ones = moving.to(dt)
-        g = gaps(_advance(a, delta, ones))
+        g, _ = gaps(_advance(a, delta, ones))
         over = moving & (g < -touch)
         fraction = ones
         if bool(over.any()):
             # Bisect the fraction of the step for the gap's zero: the gap at lo stays >= 0 (it is
             # > touch at 0) and that at hi < 0, so lo ends touching within step / 2**BISECTIONS.
-            lo, hi = torch.zeros_like(ones), torch.ones_like(ones)
+            # Only the grasps with a finger over are evaluated (fingers' spheres are disjoint, and
+            # the others stay at fraction 0 meanwhile).
+            rows = torch.nonzero(over.any(dim=1)).flatten()
+            o, a_r, delta_r = over[rows], a[rows], delta[rows]
+            lo, hi = torch.zeros_like(ones[rows]), torch.ones_like(ones[rows])
             for _ in range(BISECTIONS):
                 mid = 0.5 * (lo + hi)
-                gm = gaps(_advance(a, delta, torch.where(over, mid, 0.0)))
+                gm, _ = gaps(_advance(a_r, delta_r, torch.where(o, mid, 0.0)), rows)
                 deep = gm < 0
-                lo = torch.where(over & ~deep, mid, lo)
-                hi = torch.where(over & deep, mid, hi)
-            fraction = torch.where(over, lo, fraction)
+                lo = torch.where(o & ~deep, mid, lo)
+                hi = torch.where(o & deep, mid, hi)
+            fraction = fraction.clone()
+            fraction[rows] = torch.where(o, lo, fraction[rows])
         a = _advance(a, delta, fraction)
-        hit = moving & (g <= touch)
-        touched |= hit
-        moving &= ~hit & (remaining(a).sum(-1) > 0)
+        g_f, g_k = gaps(a)
+        touched |= moving & (g_f <= touch)
+        moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
+        moving = finger_any(moving_k)
 
     q_out = joints(a)
     world = hand.contacts(q_out, T)

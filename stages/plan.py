@@ -35,7 +35,16 @@ better half (0: independent chains). The ``finish_k`` best distinct states of th
 (GraspIt's distance rule) are finished GraspIt-style: the hand approaches along its palm
 normal until the palm touches (:func:`approach_to_contact`), the functional finger is
 re-solved onto the part where it is off it (:func:`refine_functional_finger`), and the
-other fingers close onto the object until contact (:func:`stages.autograsp.close_fingers`).
+other fingers close onto the object until contact (:func:`stages.autograsp.close_fingers`, each DOF
+stopping when a link it moves touches, as in GraspIt). A
+finished grasp that is functional but whose holding contacts lack force closure is then re-closed
+from ``holding_retries`` perturbed holding postures (the DOF that do not drive the functional
+finger, each moved by up to ``retry_spread`` rad; :func:`retry_holding`), unless its attempt already
+has a functional grasp; the variant with the largest holding epsilon replaces it. This goes beyond
+GraspIt, whose auto-grasp closes once from the annealed posture: the annealer's contact energy
+rewards contacts on the surface, not their opposition, so a low-energy posture can miss closure by
+a few degrees of one finger (measured on the spray and drill: holding epsilon 0 with palm, middle,
+ring and thumb all touching).
 Chains start, with ``seed_from_reach`` (default on), at the reach stage's palm placements
 (and functional-finger configurations) of the refined region, drawn in proportion to their
 score; otherwise at palm placements on approach points drawn uniformly over the whole
@@ -82,7 +91,7 @@ from stages.annealing import (
     select_distinct,
 )
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap
-from stages.autograsp import close_fingers
+from stages.autograsp import close_fingers, closing_dofs
 from stages.errors import ConfigError, StageInputError
 from stages.grasp_energy import (
     EnergyWeights,
@@ -159,6 +168,10 @@ class PlanParams:
         functional_distance: pad to functional part for a functional grasp, metres.
         functional_angle_deg: pad normal to t for a functional grasp, degrees.
         max_penetration: deepest sphere penetration of a functional grasp, metres.
+        holding_retries: finished grasps that are functional but whose holding contacts lack force
+            closure are re-closed from this many perturbed holding postures (0: off); see
+            :func:`retry_holding`.
+        retry_spread: half-width of the uniform perturbation of each holding DOF, radians.
     """
 
     steps: int = 490
@@ -191,6 +204,8 @@ class PlanParams:
     functional_distance: float = 0.005
     functional_angle_deg: float = 30.0
     max_penetration: float = 0.002
+    holding_retries: int = 16
+    retry_spread: float = 0.3
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> PlanParams:
@@ -245,6 +260,8 @@ class PlanParams:
             functional_distance=get_float(cfg, "functional_distance", p, minimum=0.0, maximum=0.1, strict=True),
             functional_angle_deg=get_float(cfg, "functional_angle_deg", p, minimum=0.0, maximum=180.0, strict=True),
             max_penetration=get_float(cfg, "max_penetration", p, minimum=0.0, maximum=0.05),
+            holding_retries=get_int(cfg, "holding_retries", p, minimum=0),
+            retry_spread=get_float(cfg, "retry_spread", p, minimum=0.0, maximum=math.pi),
         )
         return params
 
@@ -756,14 +773,50 @@ def finish(
     object_center: np.ndarray,
     object_radius: float,
     friction: float,
+    generator: torch.Generator,
+    groups: np.ndarray | None = None,
 ) -> Finished:
-    """Auto-grasp (fingers other than ``finger`` close until contact) and every metric of the grasps."""
+    """Auto-grasp (fingers other than ``finger`` close until contact), every metric, and the holding retries.
+
+    The hand first approaches to contact (:func:`approach_to_contact`), the functional finger is
+    re-solved onto the part where needed (:func:`refine_functional_finger`), then the other fingers
+    close (:func:`stages.autograsp.close_fingers`); with ``params.holding_retries`` grasps that are
+    functional without holding force closure are retried (:func:`retry_holding`, ``generator``
+    draws the perturbations; ``groups`` (B,), the attempt of each grasp, spares attempts that
+    already have a functional grasp; None: every grasp is its own group).
+    """
     T_object_palm = approach_to_contact(hand, energy, q, T_object_palm, params)
     if params.refine_functional:
         q = refine_functional_finger(hand, energy, finger, q, T_object_palm, functional_point, direction, params)
+    done = close_and_measure(hand, energy, finger, T_object_palm, q, params, direction, object_center, object_radius,
+                             friction)
+    if params.holding_retries > 0:
+        done = retry_holding(hand, energy, finger, T_object_palm, q, done, params, direction, object_center,
+                             object_radius, friction, generator, groups)
+    return done
+
+
+def close_and_measure(
+    hand: HandModel,
+    energy: GraspEnergy,
+    finger: str,
+    T_object_palm: torch.Tensor,
+    q: torch.Tensor,
+    params: PlanParams,
+    direction: np.ndarray,
+    object_center: np.ndarray,
+    object_radius: float,
+    friction: float,
+    holding_only: bool = False,
+) -> Finished:
+    """Close the fingers other than ``finger`` from ``q`` (B, n_joints) at the palm poses, and measure the grasps.
+
+    With ``holding_only`` the epsilon and volume of all contacts (functional finger included) are not
+    computed (left 0): the holding retries rank their variants by the holding metrics alone.
+    """
     res = close_fingers(
         hand, q, T_object_palm, energy.sdf, keep_fingers=[finger], step=params.close_step, touch=params.touch,
-        contact_distance=params.contact_distance,
+        contact_distance=params.contact_distance, per_dof=True,
     )
     qc = res.q
     if DEBUG:
@@ -786,7 +839,10 @@ def finish(
     touching = touching & thin_contacts(points, dist - hand.sphere_radius, hand.sphere_body)
     center_t = torch.as_tensor(object_center, dtype=hand.dtype, device=hand.device)
     kw = dict(friction=friction, object_center=center_t, object_radius=object_radius, edges=params.cone_edges)
-    eps, vol = epsilon_volume(points, -outward, touching, **kw)
+    if holding_only:
+        eps, vol = torch.zeros_like(dist[:, 0]), torch.zeros_like(dist[:, 0])
+    else:
+        eps, vol = epsilon_volume(points, -outward, touching, **kw)
     hold = touching & energy.holding_spheres.unsqueeze(0)
     eps_h, vol_h = epsilon_volume(points, -outward, hold, **kw)
     links = torch.zeros(touching.shape[0], hand.tree.n_bodies, dtype=hand.dtype, device=hand.device)
@@ -812,6 +868,95 @@ def finish(
         epsilon_holding=np_(eps_h),
         volume_holding=np_(vol_h),
     )
+
+
+def holding_dofs(hand: HandModel, finger: str) -> list[int]:
+    """DOF (indices) that drive no joint of ``finger``: the holding posture the retries perturb."""
+    own = hand.coupling[hand.finger_joints[finger]].abs().sum(dim=0) > 0
+    return [d for d in range(hand.n_dof) if not bool(own[d])]
+
+
+def retry_holding(
+    hand: HandModel,
+    energy: GraspEnergy,
+    finger: str,
+    T_object_palm: torch.Tensor,
+    q_open: torch.Tensor,
+    done: Finished,
+    params: PlanParams,
+    direction: np.ndarray,
+    object_center: np.ndarray,
+    object_radius: float,
+    friction: float,
+    generator: torch.Generator,
+    groups: np.ndarray | None = None,
+) -> Finished:
+    """Re-close functional grasps whose holding contacts lack force closure from perturbed holding postures.
+
+    For every finished grasp whose functional finger is on the part (``functional_ok``) and whose
+    penetration is within ``max_penetration`` but whose holding epsilon is 0, ``holding_retries``
+    variants of its closed posture are drawn: each DOF that drives no joint of the functional finger
+    (:func:`holding_dofs`: the other fingers, the thumb's rotation and opposition, a spread not
+    shared with it) moves by a uniform offset in ``[-retry_spread, retry_spread]`` rad, and the
+    closing DOF among them (:func:`stages.autograsp.closing_dofs`) open by ``retry_spread`` more,
+    clamped to the limits; the palm pose and the functional finger (its joints in ``q_open``
+    (B, n_joints), the pre-closing joints) stay. The variants close like the grasp
+    (:func:`close_and_measure`), and the one with the largest positive holding epsilon whose
+    penetration is within ``max_penetration`` replaces the grasp (its energies and metrics with
+    it). Grasps no variant closes keep their first closing, so the retries can only turn a failing
+    grasp into a functional one, never hide a failure. With
+    ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
+    grasp are not retried: the attempt's result is a functional grasp either way.
+    """
+    functional_ok = (done.functional_distance <= params.functional_distance) & (
+        done.functional_angle <= math.radians(params.functional_angle_deg)
+    )
+    usable = functional_ok & (done.terms["penetration"] <= params.max_penetration)
+    retry = usable & (done.epsilon_holding <= 0)
+    if groups is not None:
+        solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
+        retry &= ~np.isin(groups, solved)
+    todo = np.nonzero(retry)[0]
+    dofs = holding_dofs(hand, finger)
+    if len(todo) == 0 or not dofs:
+        return done
+    V = params.holding_retries
+    rows = torch.as_tensor(todo, device=hand.device).repeat_interleave(V)
+    # From the closed posture: every holding DOF moves by a uniform offset, and the closing ones open by
+    # retry_spread on top, so that closing starts clear of the object and takes few steps.
+    a = hand.dofs_from_joints(torch.as_tensor(done.joints, dtype=hand.dtype, device=hand.device)[rows])
+    cols = torch.as_tensor(dofs, device=hand.device)
+    opening = torch.zeros(hand.n_dof, dtype=hand.dtype, device=hand.device)
+    for name, closing in closing_dofs(hand).items():
+        if name != finger:
+            for c in closing:
+                opening[c.dof] = -float(c.direction) * params.retry_spread
+    noise = (2.0 * torch.rand(len(rows), len(dofs), generator=generator, dtype=hand.dtype) - 1.0) * params.retry_spread
+    moved = a[:, cols] + noise.to(hand.device) + opening[cols]
+    a[:, cols] = torch.maximum(torch.minimum(moved, hand.a_upper[cols]), hand.a_lower[cols])
+    # Joints from the perturbed DOF; the functional finger's joints are exactly those of q_open.
+    q_var = hand.clamp_joints(hand.joints_from_dofs(a))
+    own = torch.as_tensor(hand.finger_joints[finger], device=hand.device)
+    q_var[:, own] = q_open[rows][:, own]
+    var = close_and_measure(hand, energy, finger, T_object_palm[rows], q_var, params, direction, object_center,
+                            object_radius, friction, holding_only=True)
+    score = np.where(var.terms["penetration"] <= params.max_penetration, var.epsilon_holding, 0.0).reshape(-1, V)
+    best = score.argmax(axis=1)
+    # The chosen variants closed again with every metric (closing is deterministic: the same grasp).
+    won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
+    if len(won) == 0:
+        return done
+    pick = torch.as_tensor(won * V + best[won], device=hand.device)
+    var = close_and_measure(hand, energy, finger, T_object_palm[rows][pick], q_var[pick], params, direction,
+                            object_center, object_radius, friction)
+    arrays = {f.name: getattr(done, f.name).copy() for f in dataclasses.fields(Finished) if f.name != "terms"}
+    terms = {name: value.copy() for name, value in done.terms.items()}
+    for j, g in enumerate(todo[won]):
+        for name in arrays:
+            arrays[name][g] = getattr(var, name)[j]
+        for name in terms:
+            terms[name][g] = var.terms[name][j]
+    return Finished(terms=terms, **arrays)
 
 
 # --- the stage ------------------------------------------------------------------------------------
@@ -965,7 +1110,8 @@ def _run(
     energy64 = GraspEnergy(hand, samples, scores, finger, weights, palm, params.self_collision)
     friction = obj.friction if params.friction is None else params.friction
     done = finish(
-        hand, energy64, finger, T, q, params, obj.functional_point, obj.function_direction, center, radius, friction
+        hand, energy64, finger, T, q, params, obj.functional_point, obj.function_direction, center, radius, friction,
+        generator=gen, groups=np.asarray(attempt_of, dtype=np.int64),
     )
     seconds = time.perf_counter() - t_start
 

@@ -334,6 +334,97 @@ def test_planner_finds_a_functional_grasp_in_every_attempt(planned: Grasps, box_
     assert "functional grasp in 5/5 attempts" in g.summary()
 
 
+def test_per_dof_closing_wraps_past_a_touching_link() -> None:
+    """The planner's closing (GraspIt's rule: a DOF stops when a link it moves touches) keeps every
+    invariant of test_autograsp's checks, never closes less than the finger-wise rule, and curls J0
+    on where a proximal phalanx touched first."""
+    from test_autograsp import TOUCH, check_closed, check_contacts, grid_of, pose
+
+    from stages.autograsp import close_fingers
+
+    cyl = trimesh.creation.cylinder(radius=0.025, height=0.10, sections=48)
+    hand = hand_of("shadow")
+    R_palm_obj = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    T = torch.linalg.inv(pose(R_palm_obj, [0.01, -0.0085 - 0.004 - 0.025, 0.10])).repeat(3, 1, 1)
+    T[1, :3, 3] += torch.tensor([0.0, 0.004, 0.0])
+    T[2, :3, 3] += torch.tensor([0.01, 0.0, 0.0])
+    q = torch.zeros(3, hand.n_joints, dtype=f64)
+    q[:, hand.joint_names.index("THJ4")] = 0.6
+    sdf = grid_of(cyl)
+    whole = close_fingers(hand, q, T, sdf, keep_fingers=("ff",), touch=TOUCH)
+    per_dof = close_fingers(hand, q, T, sdf, keep_fingers=("ff",), touch=TOUCH, per_dof=True)
+    check_closed(hand, cyl, sdf, q, T, per_dof, keep=("ff",))
+    check_contacts(cyl, per_dof)
+    a_whole, a_dof = hand.dofs_from_joints(whole.q), hand.dofs_from_joints(per_dof.q)
+    j0 = [hand.dof_names.index(n) for n in ("MFJ0", "RFJ0")]
+    assert bool((a_dof[:, j0] >= a_whole[:, j0] - 1e-9).all())
+    assert bool((a_dof[:, j0] > a_whole[:, j0] + 0.05).any()), "no finger curled on past a touching link"
+
+
+def test_holding_dofs_leave_the_functional_finger_alone() -> None:
+    shadow, barrett = hand_of("shadow"), hand_of("barrett")
+    names = [shadow.dof_names[d] for d in plan.holding_dofs(shadow, "ff")]
+    assert not {"FFJ4", "FFJ3", "FFJ0"} & set(names) and {"MFJ0", "RFJ3", "THJ5", "THJ4"} <= set(names)
+    # The Barrett spread drives f1 too: it is not a holding DOF of f1, but it is of f3.
+    assert [barrett.dof_names[d] for d in plan.holding_dofs(barrett, "f1")] == ["f2", "f3"]
+    assert "spread" in [barrett.dof_names[d] for d in plan.holding_dofs(barrett, "f3")]
+
+
+def test_holding_retries_only_turn_failures_into_verified_closure(planned: Grasps, box_case: dict[str, Any]) -> None:
+    """Retries keep every grasp that needs none, keep the palm and the functional finger, and what they
+    replace has force closure by an independent recomputation (contacts from the stored joints, wrench
+    hull by scipy's LP: no direction u with w . u <= 0 for every wrench)."""
+    from scipy.optimize import linprog
+
+    from stages.grasp_quality import contact_wrenches
+
+    c = box_case
+    hand, samples, obj = c["hand"], c["samples"], c["obj"]
+    energy = plan.GraspEnergy(hand, samples, c["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
+                              PalmEnergyParams(), self_collision=True)
+    T = torch.as_tensor(planned.T_object_palm)
+    # Start from the planned grasps with the holding fingers wide open and the thumb turned away, so
+    # that a plain closing often misses closure.
+    a = hand.dofs_from_joints(torch.as_tensor(planned.joints))
+    hold = plan.holding_dofs(hand, "ff")
+    a[:, hold] = hand.a_lower[hold]
+    q_open = hand.joints_from_dofs(a)
+    center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
+    radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
+    def finish(params: plan.PlanParams) -> plan.Finished:
+        return plan.finish(hand, energy, "ff", T, q_open, params, obj.functional_point, obj.function_direction,
+                           center, radius, 0.6, generator=torch.Generator().manual_seed(0))
+
+    plain, retried = finish(dataclasses.replace(SMALL, holding_retries=0)), finish(SMALL)
+    np.testing.assert_array_equal(retried.T_object_palm, plain.T_object_palm)
+    own = hand.finger_joints["ff"]
+    np.testing.assert_array_equal(retried.joints[:, own], plain.joints[:, own])
+    changed = np.any(retried.joints != plain.joints, axis=1)
+    print(f"holding retries: {int(changed.sum())} of {len(changed)} grasps re-closed; holding closure "
+          f"{int((plain.epsilon_holding > 0).sum())} -> {int((retried.epsilon_holding > 0).sum())}")
+    # Grasps that had closure, or were not functional, are untouched.
+    assert not np.any(changed & (plain.epsilon_holding > 0))
+    functional = (plain.functional_distance <= SMALL.functional_distance) & (
+        plain.functional_angle <= math.radians(SMALL.functional_angle_deg))
+    assert not np.any(changed & ~functional)
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    holding_spheres = ~hand.tree.moves[:, own].any(dim=1)[hand.sphere_body]
+    for i in np.nonzero(changed)[0]:
+        assert retried.epsilon_holding[i] > 0 and retried.terms["penetration"][i] <= SMALL.max_penetration
+        centers = hand.spheres(torch.as_tensor(retried.joints[i]), T[i])
+        d, grad = grid(centers)
+        gap = d - hand.sphere_radius
+        near = ((gap <= SMALL.contact_distance) & holding_spheres).numpy()
+        outward = torch.nn.functional.normalize(grad, dim=-1)
+        points = (centers - d.unsqueeze(-1) * outward).numpy()[near]
+        W = contact_wrenches(points, -outward.numpy()[near], 0.6, center, radius, SMALL.cone_edges)
+        for k in range(12):
+            u = np.zeros(6)
+            u[k // 2] = 1.0 if k % 2 == 0 else -1.0
+            res = linprog(-u, A_ub=W, b_ub=np.zeros(len(W)), bounds=[(-1, 1)] * 6, method="highs")
+            assert -res.fun < 1e-7, "a direction no holding wrench opposes: no force closure"
+
+
 def test_grasp_energies_are_recomputed_from_the_stored_state(planned: Grasps, box_case: dict[str, Any]) -> None:
     c = box_case
     weights = EnergyWeights(0.75, 0.2, 0.05)

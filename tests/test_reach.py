@@ -161,7 +161,10 @@ def test_remote_region_lies_on_the_back_and_sides_below_the_button(tmp_path) -> 
 
 
 def _refined_region(object_name: str) -> tuple:
-    """The default pipeline's sample -> reach -> cluster for an object with the Shadow hand."""
+    """The default pipeline's sample -> reach -> cluster for an object with the Shadow hand.
+
+    Returns the object, the region's points and normals, the approach points and the reach result.
+    """
     from stages import cluster
 
     cfg = compose([f"+object={object_name}", "+hand=shadow"])
@@ -171,7 +174,7 @@ def _refined_region(object_name: str) -> tuple:
     finger = reach.resolve_functional_finger(hand, obj)
     out = reach.run(reach.ReachParams.from_config(cfg["reach"]), samples, obj, hand, finger, seed=0)
     heat = cluster.run(cluster.ClusterParams.from_config(cfg["cluster"]), out, samples, obj)
-    return obj, samples.points[heat.region], samples.normals[heat.region]
+    return obj, samples.points[heat.region], samples.normals[heat.region], samples.points, out
 
 
 def test_drill_region_lies_behind_the_trigger_above_the_battery() -> None:
@@ -180,13 +183,28 @@ def test_drill_region_lies_behind_the_trigger_above_the_battery() -> None:
     The generator's layout: battery z in [0, 0.065], grip z in [0.065, 0.175], housing above, the
     trigger's front face at the functional point. Checks: every region point lies behind the trigger
     face (along t) and above the battery. The issue's stronger expectation, the grip itself, does not
-    hold with the 25 degree pad-normal tolerance: the selected cluster is on the rear housing's side
-    (the grip's points mostly fail on the pad normal); the test prints the fraction at grip height.
+    hold for the Shadow Hand Lite: with its flat palm's centre on a grip point, the index knuckle
+    sits 45 mm along and 8.5 mm off the palm face, and the trigger's front face is 71 mm in front of
+    the grip's back. Of the 73 grip approach points behind the trigger, the best trial of about half
+    ends with the pad out of reach (position error above tolerance, J4 or J3 at a limit), a third
+    with the pad normal off t, an eighth in collision (mostly the palm box in the housing's or the
+    battery's overhang), and 2 are reachable (64 trials). Treating J1 and J2 as independent (the
+    tendon's underactuation) raises that to 4, and a 45 degree pad tolerance to 4-6: neither is the
+    cause. The selected cluster is on the rear housing's side; the test prints the grip's outcomes
+    and the region's fraction at grip height.
     """
-    obj, points, _ = _refined_region("drill")
+    from stages.artifacts import REACH_OUTCOMES
+
+    obj, points, _, approach, out = _refined_region("drill")
     behind = (points - obj.functional_point) @ obj.function_direction > 0.005
     above_battery = points[:, 2] > 0.065
     on_grip = points[:, 2] < 0.175
+    grip = ((approach - obj.functional_point) @ obj.function_direction > 0.005) & (approach[:, 2] > 0.065) & (
+        approach[:, 2] < 0.175
+    )
+    why = np.bincount(out.outcome[grip], minlength=len(REACH_OUTCOMES))
     print(f"drill: {len(points)} region points, {behind.mean():.0%} behind the trigger, {on_grip.mean():.0%} at grip height")
+    print(f"drill grip points behind the trigger: {int(grip.sum())}, best outcome "
+          + ", ".join(f"{n} {c}" for n, c in zip(REACH_OUTCOMES, why.tolist(), strict=True)))
     assert len(points) >= 5
     assert behind.all() and above_battery.all()
