@@ -92,9 +92,9 @@ def test_repro_reruns_only_what_a_parameter_change_touches(tmp_path: Path) -> No
     dvc = [str(Path(sys.executable).parent / "dvc")]
     _run([sys.executable, "-m", "pipeline.dvc_stages", "--objects", "remote", "--hands", "shadow",
           "--stages", *DVC_STAGES, "-o", str(repo / "dvc.yaml")], repo, env)
+    (repo / "dvc.lock").unlink(missing_ok=True)  # the project's lock is of the full dvc.yaml, not this small one
     _run(["git", "init", "-q"], repo, env)
-    _run([*dvc, "init", "-q"], repo, env)
-    _run([*dvc, "config", "core.analytics", "false"], repo, env)
+    assert (repo / ".dvc" / "config").exists()  # the project is a DVC repository (committed .dvc/)
     _run(["git", "add", "-A"], repo, env)
     _run(["git", "commit", "-qm", "init"], repo, env)
 
