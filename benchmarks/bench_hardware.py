@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import statistics
 import subprocess
@@ -249,6 +250,7 @@ def main() -> None:
     parser.add_argument("--fuzz", type=int, default=2000, help="fuzzed messages per repeat")
     parser.add_argument("--window", type=float, default=2.0, help="s of joint_states per state-rate repeat")
     args = parser.parse_args()
+    print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     for name in ("repeats", "commands", "fuzz"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} = {getattr(args, name)}: expected at least 1")

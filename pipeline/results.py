@@ -48,7 +48,9 @@ def run_table(records: Sequence[dict[str, Any]]) -> str:
     for r in records:
         if r.get("failed"):
             reason = r["error"] if len(r["error"]) <= 160 else r["error"][:157] + "..."
-            rows.append([r["overrides"], "", f"stopped: {reason}", *[""] * (len(header) - 3)])
+            given = dict(re.findall(r"\+{0,2}(object|hand)=(\S+)", r["overrides"]))
+            rows.append([given.get("object", "-"), given.get("hand", "-"), f"stopped: {reason}",
+                         *[""] * (len(header) - 3)])
             continue
         by_stage = {st["name"]: st for st in r.get("stages", [])}
         times = []

@@ -48,7 +48,7 @@ def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
     record = json.loads(next(sweep_dir.glob("*shadow*/summary.json")).read_text())
     assert cells[3] == f"{record['stages'][1]['seconds']:.2f}"
     stopped = [line for line in md.splitlines() if "stopped:" in line]
-    assert len(stopped) == 1 and "+hand=barrett" in stopped[0]
+    assert len(stopped) == 1 and stopped[0].startswith("| remote_slim | barrett | stopped: ")
     assert "runs on" in md and f"({os.cpu_count()} CPUs)" in md and "load average" in md
 
 
