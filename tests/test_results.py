@@ -36,7 +36,7 @@ def sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
     store_path, sweep_dir = sweep
     md = results_markdown(sweep_dir, None, [])
-    rows = [line for line in md.splitlines() if line.startswith("| remote_slim")]
+    rows = [line for line in md.splitlines() if line.startswith("| remote_slim | shadow_lite")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     store = ArtifactStore(store_path)
