@@ -32,16 +32,15 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pipeline.recording import _log_geoms, _rgba8
-from pipeline.rollout_views import hand_body_geoms
+from pipeline.rollout_views import hand_body_geoms, log_tool
 from stages.execute import ExecutionResult
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 
 TIMELINE = "time"
-#: Object mesh and functional-part marks (as :mod:`pipeline.rollout_views`).
-OBJECT_RGBA = (0.85, 0.55, 0.2, 1.0)
-MARK_RGBA = (0.10, 0.72, 0.22, 1.0)
 WRIST_RGBA = (0.2, 0.4, 0.9, 1.0)
+
+
 def joint_entity(name: str) -> str:
     """Entity path of one joint's position series."""
     return f"joints/q/{rr.escape_entity_path_part(name)}"
@@ -238,24 +237,7 @@ def _log_execution(rec: rr.RecordingStream, result: ExecutionResult, hand: HandM
             )
 
     # The tool: its mesh under its pose.
-    mesh = obj.mesh
-    rec.log(
-        "world/object/mesh",
-        rr.Mesh3D(
-            vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
-            triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
-            vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
-            albedo_factor=_rgba8(np.array(OBJECT_RGBA[:3]))[0],
-        ),
-        static=True,
-    )
-    p = np.asarray(obj.functional_point, dtype=np.float64)
-    t = np.asarray(obj.function_direction, dtype=np.float64)
-    mark = _rgba8(np.array(MARK_RGBA[:3]))[0]
-    rec.log("world/object/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
-    length = 0.16 * diag
-    rec.log("world/object/function_direction",
-            rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]), static=True)
+    log_tool(rec, obj)
     t_obj = np.asarray(result.object_time, dtype=np.float64)
     if len(t_obj):
         T_world_object = np.asarray(result.object_pose, dtype=np.float64)

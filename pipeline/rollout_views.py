@@ -391,6 +391,34 @@ def body_poses(frames: RolloutFrames, bodies: list[int]) -> tuple[np.ndarray, np
     return pos, quat
 
 
+def log_tool(rec: rr.RecordingStream, obj: ObjectModel) -> float:
+    """Log the tool's mesh (object frame, static) under ``world/object/mesh`` with its functional point and
+    direction t; returns the mesh's bounding-box diagonal (m), the scale of the other marks."""
+    mesh = obj.mesh
+    diag = float(np.linalg.norm(mesh.extents))
+    rec.log(
+        "world/object/mesh",
+        rr.Mesh3D(
+            vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
+            triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
+            vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
+            albedo_factor=_rgba8(np.array(OBJECT_RGBA[:3]))[0],
+        ),
+        static=True,
+    )
+    p = np.asarray(obj.functional_point, dtype=np.float64)
+    t = np.asarray(obj.function_direction, dtype=np.float64)
+    mark = _rgba8(np.array(MARK_RGBA[:3]))[0]
+    rec.log("world/object/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
+    length = 0.16 * diag
+    rec.log(
+        "world/object/function_direction",
+        rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]),
+        static=True,
+    )
+    return diag
+
+
 def hand_body_geoms(model: mujoco.MjModel, geoms: Iterable[int] | None = None) -> dict[int, list[PosedGeom]]:
     """Collision geoms of drawn types, by body id, posed in their body's frame.
 
@@ -507,28 +535,7 @@ def _log_rollout(rec: rr.RecordingStream, frames: RolloutFrames, obj: ObjectMode
                                   f"{outcome_text(frames.outcome)}", level="INFO"), static=True)
 
     # The object: its mesh (object frame) under its pose.
-    mesh = obj.mesh
-    diag = float(np.linalg.norm(mesh.extents))
-    rec.log(
-        "world/object/mesh",
-        rr.Mesh3D(
-            vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
-            triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
-            vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
-            albedo_factor=_rgba8(np.array(OBJECT_RGBA[:3]))[0],
-        ),
-        static=True,
-    )
-    p = np.asarray(obj.functional_point, dtype=np.float64)
-    t = np.asarray(obj.function_direction, dtype=np.float64)
-    mark = _rgba8(np.array(MARK_RGBA[:3]))[0]
-    rec.log("world/object/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
-    length = 0.16 * diag
-    rec.log(
-        "world/object/function_direction",
-        rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]),
-        static=True,
-    )
+    diag = log_tool(rec, obj)
     rec.send_columns(
         "world/object",
         indexes=[times],
