@@ -212,12 +212,25 @@ class RobotClient:
         with self._cond:
             self._acks.clear()  # the new session's sequence numbers start again at 1: no old reply may match them
         self._put(self.keys.heartbeat, msgs.header(time.time()))  # the first, before any command of the session
+        sent = time.monotonic()
         # A full garbage collection of a large heap (torch, meshes) holds the GIL for hundreds of milliseconds,
         # longer than the robot's watchdog: move what exists now out of the collector's reach.
         gc.freeze()
         if self._heartbeat is None:
             self._heartbeat = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
             self._heartbeat.start()
+
+        # The heartbeat and the first command travel on different keys, which the server may take in either order:
+        # wait until its status reports a heartbeat it received after this session opened (the status's age of the
+        # last heartbeat, taken back from the status's arrival, is no earlier than the first heartbeat's sending).
+        def beating() -> bool:
+            st = self.status
+            return st is not None and st.received - st.number("heartbeat_age_ms") / 1000.0 >= sent
+        if not self.wait(beating, timeout):
+            raise LinkError(
+                f"the robot server at {self.link.endpoint} reported no heartbeat of the new session "
+                f"within {timeout:g} s"
+            )
         return desc
 
     # --- sending -------------------------------------------------------------------------------

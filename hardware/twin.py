@@ -10,7 +10,9 @@ decomposition. What the twin adds is a robot's behaviour:
   held by a fixture (the scene's ``object_hold`` weld) as if clamped on a table,
   under gravity. The fixture lets go when the hand lifts the tool off it: at the
   first upward palm motion while at least ``release_contacts`` hand bodies touch the tool.
-  The tool's pose is published like a perception node's (``object_pose``).
+  A table just under the tool (``TABLE_GAP``) catches it when a grasp drops it; only the
+  tool collides with it (the hand has no arm to keep above it). The tool's pose is
+  published like a perception node's (``object_pose``).
 - **Setpoints** are followed as a robot's servos follow them: joint setpoints
   become the MJCF actuators' targets (``actuator_length @ q``: transmissions are
   linear), the palm setpoint moves the mocap body.
@@ -47,6 +49,9 @@ from stages.params import get_float, get_int, reject_unknown
 from stages.sim_protocol import CHECK_INTERVAL, Rollout
 from stages.sim_scene import DecompositionSettings, SceneSpec, convex_decomposition
 from stages.simulate import check_actuation, functional_region, own_dofs
+
+#: m between the tool's lowest point and the table under it at the start.
+TABLE_GAP = 0.0005
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,9 @@ class MujocoTwin:
             mass=obj.mass,
             friction=obj.friction,
             timestep=settings.timestep,
+            # The tool stands on a table (its lowest point 0.5 mm above it), so a failed grasp drops it there
+            # instead of into an endless fall.
+            table_z=float(obj.mesh.bounds[0][2]) - TABLE_GAP,
         ).build()
         check_actuation(self.scene, hand)
         self.rollout = Rollout(self.scene)

@@ -203,6 +203,10 @@ def parts_inertia(parts: Sequence[np.ndarray], mass: float) -> tuple[np.ndarray,
 # Scene
 
 
+#: Collision bit of the optional table: it pairs with the object's geoms only (the hand's keep bit 1).
+TABLE_BIT = 2
+
+
 @dataclass(frozen=True)
 class SceneSpec:
     """Everything needed to build a scene, picklable (worker processes rebuild from it).
@@ -214,6 +218,8 @@ class SceneSpec:
         parts: convex parts' vertices (V_k, 3), metres, object frame.
         mass: object mass, kg. friction: object sliding friction coefficient.
         timestep: seconds.
+        table_z: height (m, world frame) of a horizontal table that only the object collides with (it catches
+            a dropped tool; the hand passes through it), or None for none (the simulate stage's free space).
     """
 
     hand_model_path: Path
@@ -223,6 +229,7 @@ class SceneSpec:
     mass: float
     friction: float
     timestep: float = 0.002
+    table_z: float | None = None
 
     def build(self) -> SimScene:
         """Compile the scene."""
@@ -358,6 +365,14 @@ def build_scene(scene: SceneSpec) -> SimScene:
         )
         g.mass = 0.0  # inertia is explicit
         g.group = 0
+        if scene.table_z is not None:
+            g.conaffinity = 1 | TABLE_BIT  # the table's contacts (below) pair with the object only
+    if scene.table_z is not None:
+        spec.worldbody.add_geom(
+            name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], pos=[0.0, 0.0, scene.table_z],
+            contype=TABLE_BIT, conaffinity=0, friction=[scene.friction, TORSIONAL_FRICTION, ROLLING_FRICTION],
+            rgba=[0.6, 0.6, 0.6, 0.3],
+        )
     spec.add_equality(
         name="object_hold",
         type=mujoco.mjtEq.mjEQ_WELD,
