@@ -642,13 +642,8 @@ def _judge(recorder: Recorder, params: ExecuteParams) -> tuple[bool | None, bool
     return lifted, pressed, float(lift), float(force)
 
 
-#: Preference tiers of :func:`select_grasp` with the simulate stage's results (names for the log).
+#: Preference tiers of :func:`choose_grasp` with the simulate stage's results (names for the log).
 SIM_TIERS: tuple[str, ...] = ("passed the simulate stage", "passed its lift and press", "simulated")
-
-
-def select_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> int:
-    """The row to execute (:func:`choose_grasp` without its reason)."""
-    return choose_grasp(grasps, index, sim)[0]
 
 
 def choose_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> tuple[int, str]:
@@ -714,7 +709,7 @@ def run(
         finger: functional finger (role or name); default the object's role.
         log: where phase lines go.
         sim: the simulate stage's results of the same grasps (:class:`stages.artifacts.SimResults`), or None;
-            with them the grasp executed is one that passed the simulation (:func:`select_grasp`).
+            with them the grasp executed is one that passed the simulation (:func:`choose_grasp`).
 
     Raises:
         StageInputError: grasps of another object, hand or finger, a bad row, or simulate results of other grasps.
