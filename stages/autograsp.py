@@ -17,9 +17,12 @@ Closing (batched over grasps, every grasp and finger in lockstep): every closing
 DOF of every finger not kept moves ``step`` rad toward its closing limit. A
 DOF's *gap* is the smallest SDF distance minus radius over the collision spheres
 on the bodies its joints move, a finger's gap the smallest over its closing DOF.
-A step that leaves the finger's gap above ``-touch`` is taken; a step that would
-push it below ``-touch`` is bisected (on the fraction of the finger's step) to the
-gap's zero, to within ``step / 2**12``. By default a finger stops as a whole when
+A step that leaves the finger's gap at or above ``-touch`` is taken; where a step
+would push it below ``-touch``, that finger's step fraction halves and it tries
+again on the next iteration (a bisection on the fraction of the step, up to 12
+halvings, spread over the iterations so that each iteration is one batched
+distance query for every grasp and finger), until a step lands within
+``[-touch, touch]``. By default a finger stops as a whole when
 its gap is at most ``touch`` (it touches) and each DOF at its limit. With
 ``per_dof`` (GraspIt's auto-grasp, which the planner uses), a DOF stops when a link
 it moves touches (its own gap is at most ``touch``) or it reaches its limit, so
@@ -54,7 +57,7 @@ from stages.object_geometry import SDFGrid
 #: Smallest |cos(pad velocity, pad normal)| for a DOF to count as closing (60 degrees).
 CLOSING_COSINE = 0.5
 
-#: Bisections of a step that would penetrate: contact is found to within step / 2**12 rad.
+#: Halvings of a step that would penetrate: contact is found to within step / 2**12 rad.
 BISECTIONS = 12
 
 #: A DOF closer than this to its closing limit is at it, radians.
@@ -270,42 +273,46 @@ def close_fingers(
     moving_k = torch.ones(B, len(rows), dtype=torch.bool, device=dev)  # (B, K)
     moving = closes.expand(B, -1).clone()  # (B, F)
     touched = torch.zeros_like(moving)
+    # Each finger's step fraction, halved where a step would push it below -touch (a bisection
+    # spread over the iterations, so every iteration is one batched distance query for all
+    # fingers); its halvings, and the steps it has taken.
+    fraction = torch.ones(B, n_fingers, dtype=dt, device=dev)
+    halvings = torch.zeros(B, n_fingers, dtype=torch.long, device=dev)
+    taken = torch.zeros(B, n_fingers, dtype=torch.long, device=dev)
     if bool(moving.any()):
         g_f, g_k = gaps(a)
         touched = moving & (g_f <= touch)
         moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
         moving = finger_any(moving_k)
-    for _ in range(max_steps):
+    # Fingers' spheres are disjoint and each moves with its own finger's DOF only, so one query at
+    # the candidate gives every finger's gap whether or not the others' steps are taken.
+    for _ in range(max_steps * (BISECTIONS + 2)):
         if not bool(moving.any()):
             break
-        # Each moving DOF moves a full step or up to its limit, never backward (DOF past a limit stay put).
+        # Each moving DOF moves (a fraction of) a full step or up to its limit, never backward
+        # (DOF past a limit stay put).
         delta = direction * torch.minimum(remaining(a), torch.tensor(step, dtype=dt, device=dev))  # (B, F, n_dof)
         delta = delta * dof_vector(moving_k).unsqueeze(1)
-
-        ones = moving.to(dt)
-        g, _ = gaps(_advance(a, delta, ones))
-        over = moving & (g < -touch)
-        fraction = ones
-        if bool(over.any()):
-            # Bisect the fraction of the step for the gap's zero: the gap at lo stays >= 0 (it is
-            # > touch at 0) and that at hi < 0, so lo ends touching within step / 2**BISECTIONS.
-            # Only the grasps with a finger over are evaluated (fingers' spheres are disjoint, and
-            # the others stay at fraction 0 meanwhile).
-            rows = torch.nonzero(over.any(dim=1)).flatten()
-            o, a_r, delta_r = over[rows], a[rows], delta[rows]
-            lo, hi = torch.zeros_like(ones[rows]), torch.ones_like(ones[rows])
-            for _ in range(BISECTIONS):
-                mid = 0.5 * (lo + hi)
-                gm, _ = gaps(_advance(a_r, delta_r, torch.where(o, mid, 0.0)), rows)
-                deep = gm < 0
-                lo = torch.where(o & ~deep, mid, lo)
-                hi = torch.where(o & deep, mid, hi)
-            fraction = fraction.clone()
-            fraction[rows] = torch.where(o, lo, fraction[rows])
-        a = _advance(a, delta, fraction)
-        g_f, g_k = gaps(a)
-        touched |= moving & (g_f <= touch)
-        moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
+        trial = torch.where(moving, fraction, 0.0)
+        g_f_new, g_k_new = gaps(_advance(a, delta, trial))
+        ok = moving & (g_f_new >= -touch)
+        over = moving & ~ok
+        a = _advance(a, delta, torch.where(ok, trial, 0.0))
+        g_f = torch.where(ok, g_f_new, g_f)
+        g_k = torch.where(ok[:, dof_finger], g_k_new, g_k)
+        taken += ok.long()
+        fraction = torch.where(over, 0.5 * fraction, fraction)
+        halvings += over.long()
+        # Bisected to within step / 2**BISECTIONS: the finger is at the gap's zero (touching).
+        stuck = over & (halvings > BISECTIONS)
+        touched |= (ok & (g_f <= touch)) | stuck
+        before = moving_k
+        moving_k = moving_k & (stop_gap(g_f, g_k) > touch) & left_k(a)
+        moving_k &= ~(stuck | (taken >= max_steps))[:, dof_finger]
+        # A finger whose set of moving DOF changed starts again from a full step.
+        reset = finger_any(before & ~moving_k)
+        fraction = torch.where(reset, 1.0, fraction)
+        halvings = torch.where(reset, 0, halvings)
         moving = finger_any(moving_k)
 
     q_out = joints(a)
