@@ -37,13 +37,17 @@ lifted by at least half of ``lift_height`` and still touching the hand; at least
 falls between samples).
 
 :func:`run` is the stage: it picks the grasp (:func:`choose_grasp`: with the simulate stage's
-results, one that passed there), connects (or starts a twin on
+results, one that passed there, and of those one whose straight approach clears the tool:
+:func:`approach_margin` tries the palm's approach axis and directions tilted from it, and
+narrower open hands, against the exact mesh distance, since the simulate stage's approach
+runs with contacts off and a hand that hits the tool on the way knocks it over), connects (or starts a twin on
 loopback with fresh credentials), plans and executes, and returns an
 :class:`ExecutionResult`. Lengths metres, angles radians, times seconds, forces newtons.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tempfile
 import time
@@ -57,6 +61,7 @@ import torch
 
 from stages.errors import StageInputError
 from stages.hand_model import HandModel
+from stages.object_geometry import signed_distance
 from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
 from stages.simulate import closing_signs, own_dofs
@@ -70,6 +75,17 @@ OUTCOMES: tuple[str, ...] = ("succeeded", "failed", "aborted")
 PRESS_KEY = "press_force_peak_n"
 #: Shortest trajectory, s.
 MIN_DURATION = 0.1
+#: Fractions of ``open_margin`` tried, widest first, for a pre-grasp hand that clears the tool.
+OPEN_MARGIN_FRACTIONS: tuple[float, ...] = (1.0, 0.6, 0.3)
+#: Deepest penetration of the hand's collision spheres into the tool allowed on the way to the grasp, m
+#: (the plan's own grasps may penetrate up to 2 mm).
+APPROACH_CLEARANCE = 0.002
+#: Poses checked along the approach (pre-grasp to grasp) and along the preshape.
+APPROACH_SAMPLES = 6
+#: Approach directions tried after the palm's own approach axis: tilted from it by these angles (degrees), at
+#: APPROACH_AZIMUTHS azimuths each; the least tilted one whose approach clears the tool is taken.
+APPROACH_TILTS_DEG: tuple[float, ...] = (30.0, 60.0, 90.0)
+APPROACH_AZIMUTHS = 8
 
 
 @runtime_checkable
@@ -292,6 +308,96 @@ def press_offset(
     return np.linalg.pinv(K) @ (J.T @ (PRESS_FORCE_MARGIN * params.press_force * t_world))
 
 
+def preshape_joints(hand: HandModel, q: np.ndarray, finger: str, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The open hand of the pre-grasp and approach, and the preshape, for the grasp's joints ``q`` (n,).
+
+    Returns ``q_open`` (n,): every closing DOF ``margin`` rad open of the plan (clamped to its limits), and
+    ``q_pre`` (n,): the holding fingers so, the functional finger as planned.
+    """
+    C = hand.coupling.detach().cpu().numpy()
+    offset = hand.joint_offset.detach().cpu().numpy()
+    lo, hi = hand.a_lower.detach().cpu().numpy(), hand.a_upper.detach().cpu().numpy()
+    q = np.asarray(q, dtype=np.float64)
+    a = hand.dofs_from_joints(torch.as_tensor(q, dtype=hand.dtype, device=hand.device)).detach().cpu().numpy()
+    sign = closing_signs(hand, q)
+    holding = np.ones(hand.n_dof, dtype=bool)
+    holding[own_dofs(hand, finger)] = False
+    q_of = lambda dofs: offset + C @ np.clip(dofs, lo, hi)  # noqa: E731 - within the joint limits by construction
+    return q_of(a - margin * sign), q_of(a - np.where(holding, margin * sign, 0.0))
+
+
+def approach_directions(hand: HandModel, T_object_palm: np.ndarray) -> np.ndarray:
+    """Unit directions (D, 3), object frame, the hand may move along onto the grasp: the palm's approach axis
+    first, then tilted from it by :data:`APPROACH_TILTS_DEG` at :data:`APPROACH_AZIMUTHS` azimuths each."""
+    T = np.asarray(T_object_palm, dtype=np.float64)
+    a = T[:3, :3] @ hand.palm_approach.detach().cpu().numpy()
+    a /= np.linalg.norm(a)
+    e = np.eye(3)[int(np.argmin(np.abs(a)))]
+    u = np.cross(a, e)
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    out = [a]
+    for tilt in np.radians(APPROACH_TILTS_DEG):
+        for phi in 2 * np.pi * np.arange(APPROACH_AZIMUTHS) / APPROACH_AZIMUTHS:
+            out.append(np.cos(tilt) * a + np.sin(tilt) * (np.cos(phi) * u + np.sin(phi) * v))
+    return np.asarray(out)
+
+
+def approach_penetration(
+    hand: HandModel, obj: ObjectModel, T_object_palm: np.ndarray, q: np.ndarray, finger: str, margin: float,
+    pre_grasp_offset: float, direction: np.ndarray | None = None,
+) -> float:
+    """Deepest penetration (m; <= 0: clear) of the hand's collision spheres into the tool on the way to a grasp.
+
+    Checked at :data:`APPROACH_SAMPLES` poses of the approach (the open hand, ``margin`` rad open of the
+    grasp's joints ``q`` (n,), from the pre-grasp pose ``pre_grasp_offset`` m back along ``direction`` (3,)
+    (object frame; None: the palm's approach axis) to the grasp pose ``T_object_palm`` (4, 4)) and of the
+    preshape at the grasp pose (the functional finger from open to planned), against the exact mesh distance.
+    The twin and a real hand keep contacts on there, so a hand that collides on the way knocks the tool before
+    it closes.
+    """
+    q_open, q_pre = preshape_joints(hand, q, finger, margin)
+    T = np.asarray(T_object_palm, dtype=np.float64)
+    approach = approach_directions(hand, T)[0] if direction is None else np.asarray(direction, dtype=np.float64)
+    s = np.linspace(0.0, 1.0, APPROACH_SAMPLES)
+    poses = np.repeat(T[None], 2 * APPROACH_SAMPLES, axis=0)
+    poses[:APPROACH_SAMPLES, :3, 3] -= ((1.0 - s) * pre_grasp_offset)[:, None] * approach
+    joints = np.concatenate([np.repeat(q_open[None], APPROACH_SAMPLES, 0), q_open + s[:, None] * (q_pre - q_open)])
+    t = lambda x: torch.as_tensor(x, dtype=hand.dtype, device=hand.device)  # noqa: E731
+    centers = hand.spheres(t(joints), T_world_palm=t(poses)).detach().cpu().numpy()  # (P, S, 3)
+    depth = hand.sphere_radius.detach().cpu().numpy() - signed_distance(obj.mesh, centers.reshape(-1, 3)).reshape(
+        centers.shape[:2])
+    return float(depth.max())
+
+
+@dataclass(frozen=True)
+class Approach:
+    """How the hand reaches a grasp: ``margin`` (rad) open of the plan, along ``direction`` (3,), object frame
+    (None: no direction tried clears the tool); ``depth``: the approach's deepest penetration, m."""
+
+    margin: float
+    direction: np.ndarray | None
+    depth: float
+
+
+def approach_margin(
+    hand: HandModel, obj: ObjectModel, T_object_palm: np.ndarray, q: np.ndarray, finger: str, params: ExecuteParams
+) -> Approach:
+    """The first approach, by direction (:func:`approach_directions`, least tilted first) and then the widest of
+    :data:`OPEN_MARGIN_FRACTIONS` x ``params.open_margin``, whose penetration (:func:`approach_penetration`) is
+    at most :data:`APPROACH_CLEARANCE`; else the configured margin along the palm's axis, direction None."""
+    first = None
+    for direction in approach_directions(hand, T_object_palm):
+        for fraction in OPEN_MARGIN_FRACTIONS:
+            margin = fraction * params.open_margin
+            depth = approach_penetration(hand, obj, T_object_palm, q, finger, margin, params.pre_grasp_offset,
+                                         direction)
+            first = depth if first is None else first
+            if depth <= APPROACH_CLEARANCE:
+                return Approach(margin, direction, depth)
+    return Approach(params.open_margin, None, float(first))
+
+
 def plan_execution(
     hand: HandModel,
     T_object_palm: np.ndarray,
@@ -302,6 +408,7 @@ def plan_execution(
     T_world_palm_now: np.ndarray,
     q_now: np.ndarray,
     params: ExecuteParams,
+    approach_object: np.ndarray | None = None,
 ) -> ExecutionPlan:
     """The phases (module docstring) of the grasp (``T_object_palm`` (4, 4), joints ``q`` (n,)).
 
@@ -310,6 +417,8 @@ def plan_execution(
         T_world_object: (4, 4) the tool's pose in the robot's world frame.
         T_world_palm_now, q_now: the robot's current palm pose (4, 4) and joints (n,) (the first phase's start).
         params: the stage parameters.
+        approach_object: (3,) the direction the hand moves along onto the grasp, object frame
+            (:func:`approach_margin`); None: the palm's approach axis.
     """
     C = hand.coupling.detach().cpu().numpy()
     offset = hand.joint_offset.detach().cpu().numpy()
@@ -323,9 +432,7 @@ def plan_execution(
     holding[own] = False
     q_of = lambda dofs: offset + C @ np.clip(dofs, lo, hi)  # noqa: E731 - within the joint limits by construction
 
-    q_open = q_of(a - params.open_margin * sign)
-    a_pre = a - np.where(holding, params.open_margin * sign, 0.0)  # holders open, functional finger as planned
-    q_pre = q_of(a_pre)
+    q_open, q_pre = preshape_joints(hand, q, finger, params.open_margin)
     a_close = a + np.where(holding, params.squeeze * sign, 0.0)
     q_close = q_of(a_close)
     # Press: the pad's travel along t per unit of the finger's own DOF (pseudo-inverse of its Jacobian).
@@ -339,7 +446,10 @@ def plan_execution(
     a_press[own] += params.press_travel * (np.linalg.pinv(J) @ t_world) + press_offset(hand, J, own, t_world, params)
     q_press = q_of(a_press)
 
-    approach = T_world_grasp[:3, :3] @ hand.palm_approach.detach().cpu().numpy()
+    if approach_object is None:
+        approach = T_world_grasp[:3, :3] @ hand.palm_approach.detach().cpu().numpy()
+    else:
+        approach = T_world_object[:3, :3] @ np.asarray(approach_object, dtype=np.float64)
     approach /= np.linalg.norm(approach)
     T_pre = T_world_grasp.copy()
     T_pre[:3, 3] -= params.pre_grasp_offset * approach
@@ -646,14 +756,18 @@ def _judge(recorder: Recorder, params: ExecuteParams) -> tuple[bool | None, bool
 SIM_TIERS: tuple[str, ...] = ("passed the simulate stage", "passed its lift and press", "simulated")
 
 
-def choose_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> tuple[int, str]:
+def choose_grasp(
+    grasps: GraspSet, index: int | None, sim: Any = None, approachable: Callable[[int], bool] | None = None
+) -> tuple[int, str]:
     """The row to execute and why (one phrase).
 
     ``index`` if given. Otherwise, with the simulate stage's results ``sim`` of the same grasps
     (:class:`stages.artifacts.SimResults`), the first tier of :data:`SIM_TIERS` that has rows: those that passed
     every check, else those whose lift and functional press passed, else every row not rejected; within the tier,
-    the lowest energy (``grasps.energy`` when the artifact has it) or the first row. Without ``sim``: the
-    planner's best (``best_index()`` when the artifact has it), else row 0.
+    the lowest energy (``grasps.energy`` when the artifact has it) or the first row. With ``approachable`` (row
+    -> whether the hand reaches it without hitting the tool, :func:`approach_margin`), the rows it refuses are
+    passed over, tier by tier; when it refuses every row of every tier, the choice without it, saying so.
+    Without ``sim``: the planner's best (``best_index()`` when the artifact has it), else row 0.
 
     Raises:
         StageInputError: ``index`` out of range, no grasps, or ``sim`` of other grasps.
@@ -678,12 +792,22 @@ def choose_grasp(grasps: GraspSet, index: int | None, sim: Any = None) -> tuple[
             ~np.asarray(sim.rejected, dtype=bool),
         )
         energy = np.asarray(getattr(grasps, "energy", np.zeros(G)), dtype=np.float64)
+        first: tuple[int, str] | None = None
         for name, rows in zip(SIM_TIERS, tiers, strict=True):
-            if rows.any():
-                idx = np.nonzero(rows)[0]
-                g = int(idx[np.argmin(energy[idx])])
-                return g, f"{name}: {int(rows.sum())} of {G}"
-        raise StageInputError(f"none of the {G} grasps could be simulated (all rejected): nothing to execute")
+            if not rows.any():
+                continue
+            idx = np.nonzero(rows)[0]
+            idx = idx[np.argsort(energy[idx], kind="stable")]
+            why = f"{name}: {int(rows.sum())} of {G}"
+            first = first or (int(idx[0]), why)
+            if approachable is None:
+                return first
+            for g in idx:
+                if approachable(int(g)):
+                    return int(g), f"{why}, its approach clears the tool"
+        if first is None:
+            raise StageInputError(f"none of the {G} grasps could be simulated (all rejected): nothing to execute")
+        return first[0], f"{first[1]}; no simulated grasp's approach clears the tool"
     best = getattr(grasps, "best_index", None)
     return (int(best()), "the planner's best") if callable(best) else (0, "row 0")
 
@@ -726,9 +850,26 @@ def run(
             f"the grasps are for {grasps.object_name!r} x {grasps.hand_name!r} finger {grasps.finger!r}, not "
             f"{obj.name!r} x {hand.name!r} finger {finger!r}: rerun stages=[plan]"
         )
-    g, why = choose_grasp(grasps, params.grasp, sim)
+    approaches: dict[int, Approach] = {}
+
+    def approach_of(g: int) -> Approach:
+        if g not in approaches:
+            approaches[g] = approach_margin(hand, obj, np.asarray(grasps.T_object_palm, dtype=np.float64)[g],
+                                            np.asarray(grasps.joints, dtype=np.float64)[g], finger, params)
+        return approaches[g]
+
+    g, why = choose_grasp(grasps, params.grasp, sim, approachable=lambda g: approach_of(g).direction is not None)
     T_object_palm = np.asarray(grasps.T_object_palm, dtype=np.float64)[g]
     q_grasp = np.asarray(grasps.joints, dtype=np.float64)[g]
+    # A straight approach whose open hand clears the tool (else the palm's axis at the configured margin, and
+    # the log says how deep that goes into the tool).
+    way = approach_of(g)
+    if way.direction is None:
+        log(f"  grasp {g}: every approach tried goes into the tool (along the palm's axis {1000 * way.depth:.1f} mm)")
+    else:
+        tilt = np.degrees(np.arccos(np.clip(way.direction @ approach_directions(hand, T_object_palm)[0], -1, 1)))
+        log(f"  grasp {g}: approach {tilt:.0f} deg off the palm's axis, the hand {way.margin:.2f} rad open of the plan")
+    params = dataclasses.replace(params, open_margin=way.margin)
     link = LinkSettings.from_config(link_cfg)
     server = None
     with tempfile.TemporaryDirectory(prefix="funcgrasp_twin_") as tmp:
@@ -768,7 +909,7 @@ def run(
                 )
             plan = plan_execution(
                 hand, T_object_palm, q_grasp, finger, obj.function_direction, client.object_pose.T,
-                client.wrist_pose.T, client.joint_state.q, params,
+                client.wrist_pose.T, client.joint_state.q, params, approach_object=way.direction,
             )
             log(f"  executing grasp {g} ({why}) on {desc.get('driver', '?')} ({link.endpoint}, prefix {link.prefix})")
             status, reasons, start, seconds, abort = execute(plan, client, params, recorder, log)
