@@ -3,9 +3,16 @@
   model and the public BSD URDF numbers (see README.md in this folder).
   Primitive collision geometry only.
   Frame: the root body is the palm; the palm face is the plane z = 0 with the
-  outward palm normal +z; fingers point along +z when open. F3 is fixed at
-  y = -0.05; F1 (x = +0.025) and F2 (x = -0.025) spread about the palm normal in
-  opposite senses, their knuckle links reaching to flexion axes at y = +0.05.
+  outward palm normal +z. F3 is fixed at y = -0.05; F1 (x = +0.025) and F2
+  (x = -0.025) spread about the palm normal in opposite senses, their knuckle
+  links reaching to flexion axes at y = +0.05.
+  Flexion zero as on the real hand (the public URDF's j12/j22/j32 origins,
+  GraspIt's DH theta = d + 5 deg, OpenRAVE's barretthand): at inner = 0 the inner
+  link lies along the palm plane pointing radially outward (fully open, flat);
+  inner = pi/2 stands it along the palm normal, 2.44 (140 deg) is 50 deg past
+  that toward the palm centre. Each inner body frame is therefore turned -90 deg
+  about its flexion axis (x), so that its link axis (+z of the body) points
+  outward at zero.
 -->
 <mujoco model="barrett_bh280">
   <compiler angle="radian" autolimits="true"/>
@@ -41,11 +48,12 @@
         <inertial mass="0.05" pos="0 0.025 0" diaginertia="1e-05 1e-05 1e-05"/>
         <joint name="f1_spread" class="spread" axis="0 0 -1"/>
         <geom name="f1_knuckle" size="0.012" fromto="0 0 -0.006 0 0.05 -0.006"/>
-        <body name="f1_inner" pos="0 0.05 0.006">
+        <!-- turned -90 deg about x: the link points along +y (outward) at inner = 0 -->
+        <body name="f1_inner" pos="0 0.05 0.006" quat="0.707107 -0.707107 0 0">
           <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
           <joint name="f1_inner" class="inner"/>
           <geom name="f1_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>
-          <!-- distal link pre-bent 40 deg toward the palm (GraspIt's offset) -->
+          <!-- distal link pre-bent 40 deg toward closing (GraspIt's offset) -->
           <body name="f1_outer" pos="0 0 0.07" quat="0.939693 0.342020 0 0">
             <inertial mass="0.06" pos="0 0 0.025" diaginertia="1.5e-05 1.5e-05 3e-06"/>
             <joint name="f1_outer" class="outer"/>
@@ -59,7 +67,7 @@
         <inertial mass="0.05" pos="0 0.025 0" diaginertia="1e-05 1e-05 1e-05"/>
         <joint name="f2_spread" class="spread" axis="0 0 1"/>
         <geom name="f2_knuckle" size="0.012" fromto="0 0 -0.006 0 0.05 -0.006"/>
-        <body name="f2_inner" pos="0 0.05 0.006">
+        <body name="f2_inner" pos="0 0.05 0.006" quat="0.707107 -0.707107 0 0">
           <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
           <joint name="f2_inner" class="inner"/>
           <geom name="f2_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>
@@ -73,8 +81,9 @@
       </body>
 
       <!-- F3 has no spread joint; its frame is turned 180 deg about z so that it
-           flexes toward +y, facing F1 and F2. -->
-      <body name="f3_inner" pos="0 -0.05 0.006" quat="0 0 0 1">
+           flexes toward +y, facing F1 and F2, then -90 deg about its flexion axis
+           like F1 and F2 (the link points along -y, outward, at inner = 0). -->
+      <body name="f3_inner" pos="0 -0.05 0.006" quat="0 0 -0.707107 0.707107">
         <inertial mass="0.1" pos="0 0 0.035" diaginertia="4e-05 4e-05 5e-06"/>
         <joint name="f3_inner" class="inner"/>
         <geom name="f3_inner" size="0.0125" fromto="0 0 0 0 0 0.07"/>

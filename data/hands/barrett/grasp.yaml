@@ -15,7 +15,8 @@ fingers:
   f3: {joints: [f3_inner, f3_outer], pad: {body: f3_outer, point: [0.0, -0.0105, 0.04], normal: [0.0, -1.0, 0.0], span: [-0.03, 0.005]}}
 
 # 4 actuated DOF: one spread angle shared by F1 and F2, one flexion per finger
-# driving inner and outer joints with outer = inner / 3.
+# driving inner and outer joints with outer = inner / 3. Flexion 0 is the open,
+# flat finger (inner link along the palm plane), as on the real hand and in GraspIt.
 dofs:
   spread: {f1_spread: 1.0, f2_spread: 1.0}
   f1: {f1_inner: 1.0, f1_outer: 0.333333}
@@ -40,8 +41,12 @@ contacts:
   f3_inner: {normal: [0.0, -1.0, 0.0], count: 2}
   f3_outer: {normal: [0.0, -1.0, 0.0], count: 2}
 
+# The paper uses one of the coupled fingers as the Barrett's functional finger for
+# every object ("one of the coupled fingers is chosen"), the thumb-role remote
+# included: the hand has no thumb, and F3, without a spread joint, reaches no
+# remote button (README.md).
 functional:
-  fingers: [f1, f2]               # the paper uses one of the coupled fingers
-  roles: {index: f1, thumb: f3}
+  fingers: [f1, f2]
+  roles: {index: f1, thumb: f1}
 
 energy_weights: {alpha: 0.6, beta: 0.35, gamma: 0.05}   # the paper's Barrett weights
