@@ -60,8 +60,8 @@ PAPER_TABLE_I: dict[str, dict[str, float | None]] = {
 }
 PAPER_AVERAGE = {"shadow": 82.86, "barrett": 86.67}
 #: Shipped objects that stand for the paper's objects: by the Table II masses their specs cite (a spray,
-#: b small spray, c aerosol, d drill, e remote), and the slim thumb remote for g (the remote the Barrett
-#: cannot do). The paper's f has no counterpart; the YCB scans are not in the paper.
+#: b small spray, c aerosol, d drill, e remote), and the slim thumb remote for g (the paper gives no Barrett
+#: figure for it). The paper's f has no counterpart; the YCB scans are not in the paper.
 PAPER_LETTER = {"spray": "a", "spray_small": "b", "aerosol": "c", "drill": "d", "remote": "e", "remote_slim": "g"}
 #: README markers between which ``--readme`` puts the rollout table.
 README_BEGIN, README_END = "<!-- rollouts -->", "<!-- /rollouts -->"

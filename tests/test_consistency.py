@@ -27,6 +27,7 @@ from pipeline.consistency import BestGrasps, Pair, Row, main, markdown, simulate
 from pipeline.rollout_views import grasp_to_show
 from pipeline.runner import run_pipeline
 from pipeline.stage_graph import decomposition_cache
+from pipeline.store import ArtifactStore
 from stages.artifacts import Grasps, SimResults
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
@@ -173,16 +174,17 @@ def test_functional_grasps_that_pass_are_counted_apart_from_the_others(tmp_path:
 
 
 def test_a_pair_that_cannot_be_planned_says_why_in_every_table(tmp_path: Path) -> None:
-    # The remote's functional role is the thumb, which maps to the Barrett's fixed finger.
-    pair = simulate_pair(consistency.plan("remote", "barrett", 5, [f"store.path={tmp_path / 'store'}"]))
-    assert pair.sim is None and pair.row.successes is None and "cannot be functional" in pair.row.note
-    line = next(x for x in markdown([pair.row], 5, []) if x.startswith("| remote |"))
-    assert line.startswith("| remote | e | barrett | - | - | 60 % | - | - | - | - | - | - | finger 'f3'")
+    # The Barrett's F1 reaches the aerosol's nozzle from no palm placement (data/hands/barrett/README.md).
+    pair = simulate_pair(consistency.plan("aerosol", "barrett", 5, [f"store.path={tmp_path / 'store'}"]))
+    why = "reaches the functional point of 'aerosol' from no palm placement"
+    assert pair.sim is None and pair.row.successes is None and why in pair.row.note
+    line = next(x for x in markdown([pair.row], 5, []) if x.startswith("| aerosol |"))
+    assert line.startswith("| aerosol | c | barrett | - | - | 80 % | - | - | - | - | - | - | finger 'f1'")
     table = "\n".join(table_ii_lines([pair], 5, []))
-    assert "| remote | barrett | - | - | - | - | - | - | - | finger 'f3'" in table
+    assert "| aerosol | barrett | - | - | - | - | - | - | - | finger 'f1'" in table
     gif = consistency.write_rollout_gif(pair, tmp_path)
-    assert gif.path is None and "cannot be functional" in gif.note
-    assert not (tmp_path / "store").exists()  # nothing written
+    assert gif.path is None and why in gif.note
+    assert ArtifactStore(tmp_path / "store").keys("reach") == []  # nothing written from the failing stage on
 
 
 @pytest.mark.parametrize(

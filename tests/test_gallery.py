@@ -26,24 +26,24 @@ def test_gallery_renders_figures_and_fills_the_tables(tmp_path: Path) -> None:
     out, readme = tmp_path / "docs" / "figures", tmp_path / "README.md"
     readme.write_text(README_TEXT)
     out.mkdir(parents=True)
-    stale = out / "grasp_remote_slim_barrett.png"
+    stale = out / "grasp_aerosol_barrett.png"
     stale.write_bytes(b"old figure")
     lines: list[str] = []
     results = gallery.main(
-        ["--objects", "remote_slim", "--out", str(out), "--readme", str(readme),
+        ["--objects", "aerosol", "--out", str(out), "--readme", str(readme),
          f"store.path={tmp_path / 'store'}", *TINY],
         log=lines.append,
     )
-    assert [(r.object, r.hand) for r in results] == [("remote_slim", "shadow"), ("remote_slim", "barrett")]
+    assert [(r.object, r.hand) for r in results] == [("aerosol", "shadow"), ("aerosol", "barrett")]
     shadow, barrett = results
     # Shadow: both figures, of the documented sizes, and a plan verdict in the text.
-    assert shadow.heatmap == "heatmap_remote_slim_shadow.png" and shadow.grasp == "grasp_remote_slim_shadow.png"
+    assert shadow.heatmap == "heatmap_aerosol_shadow.png" and shadow.grasp == "grasp_aerosol_shadow.png"
     assert Image.open(out / shadow.heatmap).size == HEATMAP_SIZE
     assert Image.open(out / shadow.grasp).size == GRASP_SIZE
     assert "reachable" in shadow.heatmap_text
     assert shadow.grasp_text.startswith("functional grasp in" if shadow.functional else "no functional grasp in")
-    # Barrett has no functional counterpart of the remote's thumb: said so, no figure, the stale one gone.
-    assert barrett.heatmap is None and barrett.grasp is None and "cannot be functional" in barrett.heatmap_text
+    # The Barrett's F1 reaches the aerosol's nozzle from no palm placement: said so, no figure, the stale one gone.
+    assert barrett.heatmap is None and barrett.grasp is None and "from no palm placement" in barrett.heatmap_text
     assert not stale.exists()
     assert sorted(p.name for p in out.iterdir()) == ["README.md", shadow.grasp, shadow.heatmap]
 
@@ -54,12 +54,12 @@ def test_gallery_renders_figures_and_fills_the_tables(tmp_path: Path) -> None:
     block = text[text.index(BEGIN) + len(BEGIN) : text.index(END)].strip().splitlines()
     assert block[0] == "| object | Shadow Hand Lite | Barrett BH-280 |" and len(block) == 3
     row = block[2]
-    assert row.startswith("| remote_slim | ") and "cannot be functional" in row
+    assert row.startswith("| aerosol | ") and "from no palm placement" in row
     for name in (shadow.heatmap, shadow.grasp):
         assert f'src="docs/figures/{name}"' in row and (readme.parent / "docs" / "figures" / name).is_file()
     # The figure folder's table: one row per pair, relative links.
     table = (out / "README.md").read_text()
-    assert f"![{shadow.grasp}]({shadow.grasp})" in table and "| remote_slim | barrett | no heatmap:" in table
+    assert f"![{shadow.grasp}]({shadow.grasp})" in table and "| aerosol | barrett | no heatmap:" in table
     assert any(line.startswith("gallery of 2 pairs") for line in lines)
 
 

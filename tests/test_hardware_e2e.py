@@ -1,14 +1,15 @@
 """Grasps executed end to end on the MuJoCo twin: the execute stage starts a twin server process,
 connects over Zenoh on loopback, and runs every phase (stages/execute.py, hardware/).
 
-The planner's grasps are not used (the plan stage does not yet find functional grasps that the
-simulation confirms), so these tests build their grasps themselves, deterministically:
+Frozen grasps keep these tests deterministic and independent of the planner (tests/test_pipeline_execute.py
+runs the planner's own grasps through the execute stage):
 
-- frozen grasps of the paper's objects (:data:`GRASPS`): palm poses and joints found once by wrapping the hand
-  round a vertical axis of the tool (the drill's grip, the spray's neck) at a given azimuth, height and sideways
-  shift, moving the palm toward the axis until it is 2 mm off the surface and closing every finger by GraspIt's
-  auto-grasp (:func:`stages.autograsp.close_fingers`), with the parameters picked by a search over that family;
-  frozen so that the tests do not depend on auto-grasp's internals.
+- the drill's grasps with the Shadow Hand Lite (:data:`GRASPS`): palm poses and joints found once by wrapping the
+  hand round the grip's axis at a given azimuth, height and sideways shift, moving the palm toward the axis until
+  it is 2 mm off the surface and closing every finger by GraspIt's auto-grasp
+  (:func:`stages.autograsp.close_fingers`), with the parameters picked by a search over that family (the plan
+  stage's drill grasps hold the barrel, and none passes the simulate stage's lift);
+- the spray's grasps with the Barrett: two of the plan stage's own grasps (default config), frozen;
 - :func:`cylinder_grasp`: a power grasp of a cylinder lying under the palm, whose functional part
   is the patch under the functional finger's pad (the tool is built around the grasp).
 
@@ -27,6 +28,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from conftest import run as run_pipeline_in_process
 
 from hardware.robot import compose_robot
 from pipeline.config import compose
@@ -271,19 +273,6 @@ def test_execution_recording_holds_joints_phases_wrist_and_posed_hand(
         write_execution_recording(tmp_path / "x.rrd", result, barrett, obj)
 
 
-#: A grasp of the tall trigger spray with the Barrett from the reach stage (its palm placement and f1 configuration
-#: for approach point 0 of ``reach.angle_tolerance_deg=60``, 32 trials) closed by auto-grasp; frozen here because
-#: the reach stage takes about 15 s. Object frame, metres and radians, HandModel joint order.
-SPRAY_BARRETT_T = np.array([
-    [0.18899905266730893, 0.2939479620669657, 0.9369492802108007, -0.03895230878172192],
-    [0.5067241005362597, 0.7881019221035158, -0.3494653721221353, 0.011214288724554052],
-    [-0.8411361625959132, 0.5408234055340262, 0.0, 0.24026506155919114],
-    [0.0, 0.0, 0.0, 1.0],
-])
-SPRAY_BARRETT_Q = np.array([1.2535525996822536, 0.25334624351505053, 0.08444866338960233, 0.0, 0.17, 0.05666661,
-                            0.25645263671875007, 0.08548412675537112])
-
-
 #: The grasps of the paper's objects, G = 2 rows each: T_object_palm (G, 4, 4) and the joints (G, n). Row 0 is a grasp
 #: the twin lifts but whose functional finger is not on the trigger, row 1 one the simulate stage passes (lift, press,
 #: disturbance); the execute stage must pick row 1. Frozen from the hand wrapped round a vertical axis (module
@@ -320,31 +309,30 @@ GRASPS: dict[str, tuple[np.ndarray, np.ndarray]] = {
              0.5800000000000004, -1.047, 0.6, -0.4279999999999997, 0.008000000000000063],
         ]),
     ),
-    # The tall spray with the Barrett. Row 0: the reach stage's grasp above; simulate: lift ok (0.23 cm), press 0 N.
-    # Row 1: the spray's head from behind (axis (0, 0) m, azimuth 180 deg, height 0.17 m, shift 0 m, rest zero: the
-    # palm at -x, the fingers round the neck, f1 hooked round the trigger's face, its pad 1.3 mm from it, cosine
-    # 0.71); simulate: lift ok (0.06 cm), press 1.03 N, passed.
+    # The tall spray with the Barrett: rows 2 and 0 of the plan stage's grasps (default config, seed 0; the plan's
+    # rank 0 is a functional grasp, pad 0.3 mm / 5 deg from the trigger, holding epsilon 0.023). Simulate
+    # (SimulateParams()): row 0 drops the spray (lift 6.8 cm), row 1 lifts (0.33 cm) and presses (6.9 N).
     "spray_barrett": (
-        np.stack([
-            SPRAY_BARRETT_T,
-            np.array([
-                [0.0, -1.2246467991473532e-16, 1.0, -0.06],
-                [0.0, -1.0, -1.2246467991473532e-16, 7.347880794884118e-18],
-                [1.0, 0.0, 0.0, 0.17],
-                [0.0, 0.0, 0.0, 1.0],
-            ]),
+        np.array([
+            [[-0.5418115992990342, -0.7235827031984697, 0.42763098870055927, -0.044845983386039734],
+             [-0.6037193360559744, 0.6890234482159848, 0.40096090966662506, -0.019230108708143234],
+             [-0.5847761572919642, -0.04092382485239188, -0.8101617655890053, 0.2950159013271332],
+             [0.0, 0.0, 0.0, 1.0]],
+            [[0.05611828818297806, -0.3338346943533429, 0.9409596880724606, -0.044776801019907],
+             [-0.056848869187416384, 0.9398475316607938, 0.336830555774302, -0.0068968115374445915],
+             [-0.9968043658629934, -0.07239484841563837, 0.0337645097602867, 0.22526049613952637],
+             [0.0, 0.0, 0.0, 1.0]],
         ]),
-        np.stack([
-            SPRAY_BARRETT_Q,
-            np.array([0.0, 0.07, 0.023333310000000003, 0.0, 0.1726025390625, 0.057534122153320315,
-                      0.13999999999999999, 0.04666661999999999]),
+        np.array([
+            [2.703625087738037, 0.97890704870224, 0.32630202326506375, 2.703625087738037, 1.1444648772982782,
+             0.38148791094446693, 1.079464877298278, 0.3598212659444669],
+            [2.876462106704712, 1.5170072317123413, 0.5056685715683699, 2.876462106704712, 1.4021871297216189,
+             0.4673952425114964, 1.4121871297216189, 0.4707285725114964],
         ]),
     ),
 }
-#: Execute parameters per case. The Barrett's fingertips stay curled at zero flexion, so a wrap of the spray's neck
-#: is reached along the palm's approach axis from 2 cm only: from 3 cm back f2's tip is 4.7 mm inside the neck (5 cm:
-#: 14 mm, three fingertips), so the straight approach starts 2 cm out (the pregrasp transit is the arm's).
-EXECUTE: dict[str, dict[str, Any]] = {"drill_shadow": {}, "spray_barrett": {"pre_grasp_offset": 0.02}}
+#: Execute parameters per case (the stage's defaults).
+EXECUTE: dict[str, dict[str, Any]] = {"drill_shadow": {}, "spray_barrett": {}}
 #: Executions per case until one is judged lifted and pressed. The twin runs in real time on a shared machine, so
 #: its contacts differ from run to run; the drill's grasp holds the 1.03 kg tool with the index pad 3.9 mm from the
 #: trigger, and its press missed (0 N, the drill lifted 9.9 cm instead of 9.2) in 2 of 22 runs measured. A robot
@@ -379,3 +367,24 @@ def test_drill_and_spray_are_lifted_and_pressed_with_the_grasp_the_simulation_pa
             break
     assert result.pressed and result.press_force >= params.press_force, [r.summary() for r in tries]
     assert result.outcome == "succeeded"
+
+
+def test_the_planners_own_spray_grasp_is_lifted_and_pressed(cache: Path, tmp_path: Path) -> None:
+    """``python -m pipeline +object=spray +hand=barrett stages=[execute]`` at the default config: the plan stage's
+    grasps, the simulate stage's verdicts, and on the twin the grasp the stage picks (one that passed simulation,
+    approached without hitting the tool) lifts the tall spray and presses its trigger (up to TRIES executions of the
+    same plan: the twin runs in real time)."""
+    (tmp_path / "coacd").symlink_to(cache, target_is_directory=True)  # the stage's decompositions, beside the store
+    args = ["+object=spray", "+hand=barrett", "stages=[execute]", f"store.path={tmp_path / 'store'}",
+            "outputs.figures=false", "outputs.recording=false", "outputs.animation=false"]
+    tries = []
+    for i in range(TRIES):
+        result, _ = run_pipeline_in_process(args, tmp_path / f"run{i}")
+        done, sim = result.artifacts["execute"], result.artifacts["simulate"]
+        tries.append(done.summary())
+        assert sim.passed[done.grasp_index], done.summary()
+        check_execution(done)
+        if done.outcome == "succeeded":
+            break
+    assert done.outcome == "succeeded" and done.lifted and done.pressed, tries
+    assert done.lift_height > 0.05 and done.press_force >= execute.ExecuteParams().press_force

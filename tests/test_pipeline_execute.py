@@ -28,6 +28,8 @@ from pipeline.stage_graph import STAGES
 from pipeline.store import ArtifactStore
 from stages import execute
 from stages.errors import ConfigError
+from stages.hand_model import HandModel
+from stages.object_model import load_object
 
 #: Small upstream settings: the slim remote with the Shadow thumb reaches at these.
 ARGS = ("+object=remote_slim", "+hand=shadow", "sample.points=300", "reach.trials=16")
@@ -79,11 +81,21 @@ def test_execute_runs_every_time_and_each_run_is_a_record(runs: tuple[Path, list
 def test_execute_runs_the_grasp_that_passed_simulation(runs: tuple[Path, list, list[Path]]) -> None:
     _, results, _ = runs
     sim, done = results[0].artifacts["simulate"], results[0].artifacts["execute"]
-    energy = results[0].artifacts["plan"].energy
-    # The lowest-energy grasp of the best tier the simulation offers: passed, else lift and press, else simulated.
-    tiers = [sim.passed, sim.lift_ok & sim.press_ok, ~sim.rejected]
-    rows = next(np.flatnonzero(t) for t in tiers if t.any())
-    assert done.grasp_index == rows[np.argmin(energy[rows])]
+    grasps = results[0].artifacts["plan"]
+    energy = grasps.energy
+    # The lowest-energy grasp of the best tier the simulation offers (passed, else lift and press, else simulated)
+    # among those whose approach clears the tool; none clearing: the tier's lowest-energy grasp.
+    cfg = compose(list(ARGS))
+    hand, obj = HandModel.load(cfg["hand"]["metadata"]), load_object(cfg["object"])
+
+    def clears(g: int) -> bool:
+        way = execute.approach_margin(hand, obj, grasps.T_object_palm[g], grasps.joints[g], "th", execute.ExecuteParams())
+        return way.direction is not None
+
+    tiers = [np.flatnonzero(t) for t in (sim.passed, sim.lift_ok & sim.press_ok, ~sim.rejected) if t.any()]
+    tiers = [rows[np.argsort(energy[rows], kind="stable")] for rows in tiers]
+    expected = next((g for rows in tiers for g in rows if clears(int(g))), tiers[0][0])
+    assert done.grasp_index == expected
     assert done.hand_name == "shadow_lite" and done.object_name == "remote_slim" and done.finger == "th"
     assert done.robot["driver"] == "mujoco_twin" and done.command_accepted.all()
     # The robot either ran every phase or stopped at the first that failed and skipped the rest, saying why

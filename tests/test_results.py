@@ -21,10 +21,10 @@ PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A real two-job sweep: remote_slim with the Shadow (reaches) and the Barrett (no functional thumb)."""
+    """A real two-job sweep: the aerosol with the Shadow (reaches) and the Barrett (reaches from no placement)."""
     root = tmp_path_factory.mktemp("results")
     store, sweep_dir = root / "store", root / "sweep"
-    cmd = [sys.executable, "-m", "pipeline", "-m", "+object=remote_slim", "+hand=shadow,barrett",
+    cmd = [sys.executable, "-m", "pipeline", "-m", "+object=aerosol", "+hand=shadow,barrett",
            "stages=[cluster]", *SMALL, "sample.points=300", "reach.trials=16", f"store.path={store}",
            f"hydra.sweep.dir={sweep_dir}", "outputs.figures=false", "outputs.recording=false"]
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
@@ -36,19 +36,19 @@ def sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
     store_path, sweep_dir = sweep
     md = results_markdown(sweep_dir, None, [])
-    rows = [line for line in md.splitlines() if line.startswith("| remote_slim | shadow_lite")]
+    rows = [line for line in md.splitlines() if line.startswith("| aerosol | shadow_lite")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     store = ArtifactStore(store_path)
     (key,) = store.keys("reach")
     reach = store.read(ReachMap, key)
-    assert cells[:2] == ["remote_slim", "shadow_lite"]
+    assert cells[:2] == ["aerosol", "shadow_lite"]
     assert cells[7] == f"{100 * reach.reachable_fraction:.1f} %"
     assert cells[5] == "-" and cells[6] == "-"  # no plan or simulate in this sweep
     record = json.loads(next(sweep_dir.glob("*shadow*/summary.json")).read_text())
     assert cells[3] == f"{record['stages'][1]['seconds']:.2f}"
     stopped = [line for line in md.splitlines() if "stopped:" in line]
-    assert len(stopped) == 1 and stopped[0].startswith("| remote_slim | barrett | stopped: ")
+    assert len(stopped) == 1 and stopped[0].startswith("| aerosol | barrett | stopped: ")
     assert "runs on" in md and f"({os.cpu_count()} CPUs)" in md and "load average" in md
 
 
