@@ -3,11 +3,7 @@
 # Icechunk store (outputs/store), DVC tracks each run's keys.json receipt.
 # Regenerate: python -m pipeline.dvc_stages --skip-unreachable
 # Pairs left out (the hand reaches the functional part from no palm placement):
-#   aerosol x barrett: finger 'f1' of 'barrett' reaches the functional point of 'aerosol' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 15261, joint_limits 16290, orientati
-#   drill x barrett: finger 'f1' of 'barrett' reaches the functional point of 'drill' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 17148, joint_limits 13458, orientation 1
-#   remote x barrett: finger 'f3' of hand 'barrett' cannot be functional: expected one of ['f1', 'f2']
-#   remote_slim x barrett: finger 'f3' of hand 'barrett' cannot be functional: expected one of ['f1', 'f2']
-#   ycb_drill x barrett: finger 'f1' of 'barrett' reaches the functional point of 'ycb_drill' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 17875, joint_limits 11363, orien
+#   aerosol x barrett: finger 'f1' of 'barrett' reaches the functional point of 'aerosol' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 14674, joint_limits 14553, orientati
 stages:
   sample:
     matrix:
@@ -44,14 +40,26 @@ stages:
         object: aerosol
         hand: shadow
         assets: data/hands/shadow_lite
+      drill-barrett:
+        object: drill
+        hand: barrett
+        assets: data/hands/barrett
       drill-shadow:
         object: drill
         hand: shadow
         assets: data/hands/shadow_lite
+      remote-barrett:
+        object: remote
+        hand: barrett
+        assets: data/hands/barrett
       remote-shadow:
         object: remote
         hand: shadow
         assets: data/hands/shadow_lite
+      remote_slim-barrett:
+        object: remote_slim
+        hand: barrett
+        assets: data/hands/barrett
       remote_slim-shadow:
         object: remote_slim
         hand: shadow
@@ -72,6 +80,10 @@ stages:
         object: spray_small
         hand: shadow
         assets: data/hands/shadow_lite
+      ycb_drill-barrett:
+        object: ycb_drill
+        hand: barrett
+        assets: data/hands/barrett
       ycb_drill-shadow:
         object: ycb_drill
         hand: shadow
@@ -118,14 +130,26 @@ stages:
         object: aerosol
         hand: shadow
         assets: data/hands/shadow_lite
+      drill-barrett:
+        object: drill
+        hand: barrett
+        assets: data/hands/barrett
       drill-shadow:
         object: drill
         hand: shadow
         assets: data/hands/shadow_lite
+      remote-barrett:
+        object: remote
+        hand: barrett
+        assets: data/hands/barrett
       remote-shadow:
         object: remote
         hand: shadow
         assets: data/hands/shadow_lite
+      remote_slim-barrett:
+        object: remote_slim
+        hand: barrett
+        assets: data/hands/barrett
       remote_slim-shadow:
         object: remote_slim
         hand: shadow
@@ -146,6 +170,10 @@ stages:
         object: spray_small
         hand: shadow
         assets: data/hands/shadow_lite
+      ycb_drill-barrett:
+        object: ycb_drill
+        hand: barrett
+        assets: data/hands/barrett
       ycb_drill-shadow:
         object: ycb_drill
         hand: shadow
@@ -192,14 +220,26 @@ stages:
         object: aerosol
         hand: shadow
         assets: data/hands/shadow_lite
+      drill-barrett:
+        object: drill
+        hand: barrett
+        assets: data/hands/barrett
       drill-shadow:
         object: drill
         hand: shadow
         assets: data/hands/shadow_lite
+      remote-barrett:
+        object: remote
+        hand: barrett
+        assets: data/hands/barrett
       remote-shadow:
         object: remote
         hand: shadow
         assets: data/hands/shadow_lite
+      remote_slim-barrett:
+        object: remote_slim
+        hand: barrett
+        assets: data/hands/barrett
       remote_slim-shadow:
         object: remote_slim
         hand: shadow
@@ -220,6 +260,10 @@ stages:
         object: spray_small
         hand: shadow
         assets: data/hands/shadow_lite
+      ycb_drill-barrett:
+        object: ycb_drill
+        hand: barrett
+        assets: data/hands/barrett
       ycb_drill-shadow:
         object: ycb_drill
         hand: shadow
@@ -273,14 +317,26 @@ stages:
         object: aerosol
         hand: shadow
         assets: data/hands/shadow_lite
+      drill-barrett:
+        object: drill
+        hand: barrett
+        assets: data/hands/barrett
       drill-shadow:
         object: drill
         hand: shadow
         assets: data/hands/shadow_lite
+      remote-barrett:
+        object: remote
+        hand: barrett
+        assets: data/hands/barrett
       remote-shadow:
         object: remote
         hand: shadow
         assets: data/hands/shadow_lite
+      remote_slim-barrett:
+        object: remote_slim
+        hand: barrett
+        assets: data/hands/barrett
       remote_slim-shadow:
         object: remote_slim
         hand: shadow
@@ -301,6 +357,10 @@ stages:
         object: spray_small
         hand: shadow
         assets: data/hands/shadow_lite
+      ycb_drill-barrett:
+        object: ycb_drill
+        hand: barrett
+        assets: data/hands/barrett
       ycb_drill-shadow:
         object: ycb_drill
         hand: shadow

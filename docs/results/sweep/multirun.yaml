@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray
     - +hand=shadow,barrett
-    - store.path=/tmp/final/s2/store
     - outputs.figures=false
     - outputs.recording=false
     - outputs.animation=false
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false,store.path=/tmp/final/s2/store
+    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false,store.path=/tmp/sw/store
     id: ???
     num: ???
     config_name: config
@@ -180,7 +180,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/final/s2/store
+  path: /tmp/sw/store
   branch: main
   tag: null
 sample:

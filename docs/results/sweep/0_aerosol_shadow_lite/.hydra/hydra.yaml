@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=aerosol
     - +hand=shadow
-    - store.path=/tmp/final/s2/store
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,+object=aerosol,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/final/s2/store
+    override_dirname: +hand=shadow,+object=aerosol,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw/store
     id: '0'
     num: 0
     config_name: config

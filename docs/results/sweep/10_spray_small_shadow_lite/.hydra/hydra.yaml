@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=spray_small
     - +hand=shadow
-    - store.path=/tmp/final/s2/store
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,+object=spray_small,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/final/s2/store
+    override_dirname: +hand=shadow,+object=spray_small,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw/store
     id: '10'
     num: 10
     config_name: config

@@ -1,6 +1,6 @@
 - +object=ycb_drill
 - +hand=shadow
-- store.path=/tmp/final/s2/store
 - outputs.figures=False
 - outputs.recording=False
 - outputs.animation=False
+- store.path=/tmp/sw/store

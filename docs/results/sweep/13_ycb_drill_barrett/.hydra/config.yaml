@@ -16,7 +16,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/final/s2/store
+  path: /tmp/sw/store
   branch: main
   tag: null
 sample:

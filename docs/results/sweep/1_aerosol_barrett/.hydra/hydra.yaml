@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=aerosol
     - +hand=barrett
-    - store.path=/tmp/final/s2/store
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=barrett,+object=aerosol,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/final/s2/store
+    override_dirname: +hand=barrett,+object=aerosol,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw/store
     id: '1'
     num: 1
     config_name: config

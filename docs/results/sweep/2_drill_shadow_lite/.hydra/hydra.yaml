@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=drill
     - +hand=shadow
-    - store.path=/tmp/final/s2/store
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,+object=drill,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/final/s2/store
+    override_dirname: +hand=shadow,+object=drill,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw/store
     id: '2'
     num: 2
     config_name: config

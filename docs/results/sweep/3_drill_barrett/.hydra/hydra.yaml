@@ -118,14 +118,14 @@ hydra:
     task:
     - +object=drill
     - +hand=barrett
-    - store.path=/tmp/final/s2/store
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
+    - store.path=/tmp/sw/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=barrett,+object=drill,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/final/s2/store
+    override_dirname: +hand=barrett,+object=drill,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw/store
     id: '3'
     num: 3
     config_name: config

@@ -1,6 +1,6 @@
 - +object=drill
 - +hand=barrett
-- store.path=/tmp/final/s2/store
 - outputs.figures=False
 - outputs.recording=False
 - outputs.animation=False
+- store.path=/tmp/sw/store
