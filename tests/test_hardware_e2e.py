@@ -1,8 +1,8 @@
 """Grasps executed end to end on the MuJoCo twin: the execute stage starts a twin server process,
 connects over Zenoh on loopback, and runs every phase (stages/execute.py, hardware/).
 
-Frozen grasps keep these tests deterministic and independent of the planner (tests/test_pipeline_execute.py
-runs the planner's own grasps through the execute stage):
+Most grasps here are frozen, so that these tests do not depend on the planner; the last test runs the planner's
+own grasps (the spray and the drill with the Barrett) through plan, simulate and execute. The frozen ones:
 
 - the drill's grasps with the Shadow Hand Lite (:data:`GRASPS`): palm poses and joints found once by wrapping the
   hand round the grip's axis at a given azimuth, height and sideways shift, moving the palm toward the axis until
