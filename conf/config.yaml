@@ -84,6 +84,8 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
   holding_retries: 16       # functional grasps without holding force closure: re-close from this many perturbed
                             # holding postures (DOF not driving the functional finger), keep the best (0: off)
   retry_spread: 0.3         # rad, half-width of those perturbations
+  retry_shift: 0.004        # m: half the retries also move the palm up to this far per axis (and turn it up to 10x
+                            # as many rad), re-solving the functional finger (0: off)
 
 simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py, sim_scene.py); s, m, N, rad
   timestep: 0.002

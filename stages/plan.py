@@ -172,6 +172,9 @@ class PlanParams:
             closure are re-closed from this many perturbed holding postures (0: off); see
             :func:`retry_holding`.
         retry_spread: half-width of the uniform perturbation of each holding DOF, radians.
+        retry_shift: half of the retries also move the palm by up to this far along each palm axis
+            (metres) and turn it by up to ten times as many radians about each, the functional finger
+            re-solved onto the part (0: the palm stays).
     """
 
     steps: int = 490
@@ -206,6 +209,7 @@ class PlanParams:
     max_penetration: float = 0.002
     holding_retries: int = 16
     retry_spread: float = 0.3
+    retry_shift: float = 0.004
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> PlanParams:
@@ -262,6 +266,7 @@ class PlanParams:
             max_penetration=get_float(cfg, "max_penetration", p, minimum=0.0, maximum=0.05),
             holding_retries=get_int(cfg, "holding_retries", p, minimum=0),
             retry_spread=get_float(cfg, "retry_spread", p, minimum=0.0, maximum=math.pi),
+            retry_shift=get_float(cfg, "retry_shift", p, minimum=0.0, maximum=0.05),
         )
         return params
 
@@ -792,7 +797,7 @@ def finish(
                              friction)
     if params.holding_retries > 0:
         done = retry_holding(hand, energy, finger, T_object_palm, q, done, params, direction, object_center,
-                             object_radius, friction, generator, groups)
+                             object_radius, friction, generator, groups, functional_point)
     return done
 
 
@@ -890,6 +895,7 @@ def retry_holding(
     friction: float,
     generator: torch.Generator,
     groups: np.ndarray | None = None,
+    functional_point: np.ndarray | None = None,
 ) -> Finished:
     """Re-close functional grasps whose holding contacts lack force closure from perturbed holding postures.
 
@@ -899,11 +905,16 @@ def retry_holding(
     (:func:`holding_dofs`: the other fingers, the thumb's rotation and opposition, a spread not
     shared with it) moves by a uniform offset in ``[-retry_spread, retry_spread]`` rad, and the
     closing DOF among them (:func:`stages.autograsp.closing_dofs`) open by ``retry_spread`` more,
-    clamped to the limits; the palm pose and the functional finger (its joints in ``q_open``
-    (B, n_joints), the pre-closing joints) stay. The variants close like the grasp
-    (:func:`close_and_measure`), and the one with the largest positive holding epsilon whose
-    penetration is within ``max_penetration`` replaces the grasp (its energies and metrics with
-    it). Grasps no variant closes keep their first closing, so the retries can only turn a failing
+    clamped to the limits; the functional finger keeps its joints in ``q_open`` (B, n_joints), the
+    pre-closing joints. In the first half of the variants the palm stays; in the second half (with
+    ``params.retry_shift`` > 0 and ``functional_point``) it moves by a uniform offset of up to
+    ``retry_shift`` m along each palm axis and turns by up to ``10 * retry_shift`` rad about each,
+    and the functional finger is re-solved onto the part where the move took it off
+    (:func:`refine_functional_finger`): a one-DOF finger such as the Barrett's closes onto the same
+    contact from any start, so only moving the palm changes its holding contacts. The variants
+    close like the grasp (:func:`close_and_measure`), and the one with the largest positive holding
+    epsilon that is still functional with penetration within ``max_penetration`` replaces the grasp
+    (its palm pose, energies and metrics with it). Grasps no variant closes keep their first closing, so the retries can only turn a failing
     grasp into a functional one, never hide a failure. With
     ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
     grasp are not retried: the attempt's result is a functional grasp either way.
@@ -938,16 +949,35 @@ def retry_holding(
     q_var = hand.clamp_joints(hand.joints_from_dofs(a))
     own = torch.as_tensor(hand.finger_joints[finger], device=hand.device)
     q_var[:, own] = q_open[rows][:, own]
-    var = close_and_measure(hand, energy, finger, T_object_palm[rows], q_var, params, direction, object_center,
+    T_var = T_object_palm[rows]
+    if params.retry_shift > 0 and functional_point is not None:
+        # The second half of the variants also moves the palm by up to retry_shift along each palm axis and
+        # turns it by up to 10 * retry_shift rad about each; the functional finger is re-solved onto the part.
+        half = torch.arange(len(rows), device=hand.device) % V >= V // 2
+        shift = (2.0 * torch.rand(len(rows), 6, generator=generator, dtype=hand.dtype) - 1.0).to(hand.device)
+        shift = shift * torch.tensor([params.retry_shift] * 3 + [10.0 * params.retry_shift] * 3, dtype=hand.dtype,
+                                     device=hand.device) * half.unsqueeze(-1).to(hand.dtype)
+        J = torch.eye(4, dtype=hand.dtype, device=hand.device).repeat(len(rows), 1, 1)
+        J[:, :3, :3] = torch.linalg.matrix_exp(torch.cross(
+            shift[:, 3:].unsqueeze(-2).expand(-1, 3, -1), torch.eye(3, dtype=hand.dtype, device=hand.device)
+            .expand(len(rows), -1, -1), dim=-1).transpose(-1, -2))
+        J[:, :3, 3] = shift[:, :3]
+        T_var = T_var @ J
+        q_var = refine_functional_finger(hand, energy, finger, q_var, T_var, functional_point, direction, params)
+    var = close_and_measure(hand, energy, finger, T_var, q_var, params, direction, object_center,
                             object_radius, friction, holding_only=True)
-    score = np.where(var.terms["penetration"] <= params.max_penetration, var.epsilon_holding, 0.0).reshape(-1, V)
+    functional = (var.functional_distance <= params.functional_distance) & (
+        var.functional_angle <= math.radians(params.functional_angle_deg)
+    )
+    ok = functional & (var.terms["penetration"] <= params.max_penetration)
+    score = np.where(ok, var.epsilon_holding, 0.0).reshape(-1, V)
     best = score.argmax(axis=1)
     # The chosen variants closed again with every metric (closing is deterministic: the same grasp).
     won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
     if len(won) == 0:
         return done
     pick = torch.as_tensor(won * V + best[won], device=hand.device)
-    var = close_and_measure(hand, energy, finger, T_object_palm[rows][pick], q_var[pick], params, direction,
+    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
                             object_center, object_radius, friction)
     arrays = {f.name: getattr(done, f.name).copy() for f in dataclasses.fields(Finished) if f.name != "terms"}
     terms = {name: value.copy() for name, value in done.terms.items()}

@@ -370,10 +370,14 @@ def test_holding_dofs_leave_the_functional_finger_alone() -> None:
     assert "spread" in [barrett.dof_names[d] for d in plan.holding_dofs(barrett, "f3")]
 
 
-def test_holding_retries_only_turn_failures_into_verified_closure(planned: Grasps, box_case: dict[str, Any]) -> None:
-    """Retries keep every grasp that needs none, keep the palm and the functional finger, and what they
-    replace has force closure by an independent recomputation (contacts from the stored joints, wrench
-    hull by scipy's LP: no direction u with w . u <= 0 for every wrench)."""
+@pytest.mark.parametrize("shift", [0.0, 0.004])
+def test_holding_retries_only_turn_failures_into_verified_closure(
+    shift: float, planned: Grasps, box_case: dict[str, Any]
+) -> None:
+    """Retries keep every grasp that needs none; without ``retry_shift`` they keep the palm and the functional
+    finger, with it a moved palm stays within the shift and its grasp functional; and what they replace has
+    force closure by an independent recomputation (contacts from the stored joints and palm, wrench hull by
+    scipy's LP: no direction u with w . u <= 0 for every wrench)."""
     from scipy.optimize import linprog
 
     from stages.grasp_quality import contact_wrenches
@@ -395,11 +399,21 @@ def test_holding_retries_only_turn_failures_into_verified_closure(planned: Grasp
         return plan.finish(hand, energy, "ff", T, q_open, params, obj.functional_point, obj.function_direction,
                            center, radius, 0.6, generator=torch.Generator().manual_seed(0))
 
-    plain, retried = finish(dataclasses.replace(SMALL, holding_retries=0)), finish(SMALL)
-    np.testing.assert_array_equal(retried.T_object_palm, plain.T_object_palm)
+    params = dataclasses.replace(SMALL, retry_shift=shift)
+    plain, retried = finish(dataclasses.replace(params, holding_retries=0)), finish(params)
     own = hand.finger_joints["ff"]
-    np.testing.assert_array_equal(retried.joints[:, own], plain.joints[:, own])
-    changed = np.any(retried.joints != plain.joints, axis=1)
+    moved = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2))
+    if shift == 0:
+        assert not moved.any()
+        np.testing.assert_array_equal(retried.joints[:, own], plain.joints[:, own])
+    else:
+        # A moved palm's origin stays within the shift along each palm axis.
+        local = np.einsum("bji,bj->bi", plain.T_object_palm[:, :3, :3],
+                          retried.T_object_palm[:, :3, 3] - plain.T_object_palm[:, :3, 3])
+        assert np.all(np.abs(local[moved]) <= shift + 1e-12)
+        assert np.all(retried.functional_distance[moved] <= SMALL.functional_distance)
+        assert np.all(retried.functional_angle[moved] <= math.radians(SMALL.functional_angle_deg))
+    changed = np.any(retried.joints != plain.joints, axis=1) | moved
     print(f"holding retries: {int(changed.sum())} of {len(changed)} grasps re-closed; holding closure "
           f"{int((plain.epsilon_holding > 0).sum())} -> {int((retried.epsilon_holding > 0).sum())}")
     # Grasps that had closure, or were not functional, are untouched.
@@ -411,7 +425,7 @@ def test_holding_retries_only_turn_failures_into_verified_closure(planned: Grasp
     holding_spheres = ~hand.tree.moves[:, own].any(dim=1)[hand.sphere_body]
     for i in np.nonzero(changed)[0]:
         assert retried.epsilon_holding[i] > 0 and retried.terms["penetration"][i] <= SMALL.max_penetration
-        centers = hand.spheres(torch.as_tensor(retried.joints[i]), T[i])
+        centers = hand.spheres(torch.as_tensor(retried.joints[i]), torch.as_tensor(retried.T_object_palm[i]))
         d, grad = grid(centers)
         gap = d - hand.sphere_radius
         near = ((gap <= SMALL.contact_distance) & holding_spheres).numpy()
