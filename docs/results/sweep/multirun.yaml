@@ -121,11 +121,11 @@ hydra:
     - outputs.figures=false
     - outputs.recording=false
     - outputs.animation=false
-    - store.path=/tmp/sw/store
+    - store.path=/tmp/sw5/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false,store.path=/tmp/sw/store
+    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false,store.path=/tmp/sw5/store
     id: ???
     num: ???
     config_name: config
@@ -180,7 +180,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/sw/store
+  path: /tmp/sw5/store
   branch: main
   tag: null
 sample:
@@ -241,6 +241,7 @@ plan:
   max_penetration: 0.002
   holding_retries: 16
   retry_spread: 0.3
+  retry_shift: 0.004
 simulate:
   timestep: 0.002
   approach_time: 0.15

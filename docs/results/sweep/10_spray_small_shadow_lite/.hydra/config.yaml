@@ -16,7 +16,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/sw/store
+  path: /tmp/sw5/store
   branch: main
   tag: null
 sample:
@@ -77,6 +77,7 @@ plan:
   max_penetration: 0.002
   holding_retries: 16
   retry_spread: 0.3
+  retry_shift: 0.004
 simulate:
   timestep: 0.002
   approach_time: 0.15

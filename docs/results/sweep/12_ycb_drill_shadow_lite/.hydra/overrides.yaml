@@ -3,4 +3,4 @@
 - outputs.figures=False
 - outputs.recording=False
 - outputs.animation=False
-- store.path=/tmp/sw/store
+- store.path=/tmp/sw5/store
