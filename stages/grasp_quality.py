@@ -15,13 +15,17 @@ of all contacts' edge wrenches (total normal force at most 1):
 - volume: the hull's 6-D volume (0 when the hull is not full-dimensional).
 
 Frictionless contacts (``mu = 0``) give one wrench each. Hulls are computed with
-qhull (:class:`scipy.spatial.ConvexHull`), one grasp at a time.
+qhull (:class:`scipy.spatial.ConvexHull`), one grasp at a time. When only epsilon is
+wanted (``volume=False``), grasps whose origin is provably not strictly inside the hull
+(:func:`origin_outside_hull`: a separating direction, or an infeasible LP) get 0 without
+a hull: qhull in 6-D takes 10-40 ms per grasp, the test about a tenth of that.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
 #: An origin closer than this to the hull's boundary (in wrench units) is "on" it: no force closure.
@@ -61,6 +65,29 @@ def contact_wrenches(
     return np.concatenate([forces, torques], axis=-1).reshape(-1, 6)
 
 
+def origin_outside_hull(wrenches: np.ndarray) -> bool:
+    """True when the origin is provably not strictly inside the convex hull of ``wrenches`` (M, 6).
+
+    A cheap test first: some direction d among the 12 coordinate axes and minus the mean wrench
+    has ``w . d <= 0`` for every wrench (all on one side of a hyperplane through the origin). Then
+    an exact one: the origin lies in the hull iff some convex combination of the wrenches is
+    the origin, a feasibility LP (HiGHS). False means "inside or on the boundary": the caller
+    computes the hull, which tells the two apart.
+    """
+    if len(wrenches) < 7 or np.linalg.matrix_rank(wrenches) < 6:
+        return True
+    # Unit directions: an origin strictly inside has max_w w . d >= epsilon > _INSIDE_TOL for every one.
+    mean = wrenches.mean(axis=0)
+    directions = np.concatenate([np.eye(6), -np.eye(6), -mean[None] / max(float(np.linalg.norm(mean)), 1e-300)])
+    if np.any((wrenches @ directions.T).max(axis=0) <= _INSIDE_TOL):
+        return True
+    A_eq = np.vstack([wrenches.T, np.ones((1, len(wrenches)))])  # sum lambda_i w_i = 0, sum lambda_i = 1
+    b_eq = np.zeros(7)
+    b_eq[6] = 1.0
+    res = linprog(np.zeros(len(wrenches)), A_eq=A_eq, b_eq=b_eq, bounds=(0.0, None), method="highs")
+    return res.status == 2  # infeasible: the origin is not in the hull at all
+
+
 def wrench_hull_quality(wrenches: np.ndarray) -> tuple[float, float]:
     """(epsilon, volume) of the convex hull of ``wrenches`` (M, 6); (0, 0) for a degenerate hull.
 
@@ -86,6 +113,7 @@ def epsilon_volume(
     object_center: torch.Tensor,
     object_radius: float,
     edges: int = 8,
+    volume: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Ferrari-Canny epsilon (L1) and wrench-hull volume of each grasp in a batch.
 
@@ -98,6 +126,8 @@ def epsilon_volume(
         object_center: torque reference point, (3,) or (B, 3), metres.
         object_radius: torque scale, metres (> 0); torques are divided by it.
         edges: edges of each linearised friction cone (>= 3; unused when ``friction`` is 0).
+        volume: False: only epsilon is wanted; grasps :func:`origin_outside_hull` proves without
+            force closure skip the hull (same epsilon), and every returned volume is NaN.
 
     Returns:
         epsilon (B,) and volume (B,), dimensionless, on the input's device and dtype; epsilon is 0
@@ -131,6 +161,10 @@ def epsilon_volume(
         if np.any(norms < 1e-9):
             raise ValueError(f"contact_normals: grasp {b} has a zero normal on a valid contact")
         w = contact_wrenches(points[b, mask[b]], n / norms, friction, centers[b], object_radius, edges)
+        if not volume and origin_outside_hull(w):
+            continue
         eps[b], vol[b] = wrench_hull_quality(w)
+    if not volume:
+        vol[:] = np.nan
     out = dict(dtype=contact_points.dtype, device=contact_points.device)
     return torch.as_tensor(eps, **out), torch.as_tensor(vol, **out)

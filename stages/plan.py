@@ -817,7 +817,8 @@ def close_and_measure(
     """Close the fingers other than ``finger`` from ``q`` (B, n_joints) at the palm poses, and measure the grasps.
 
     With ``holding_only`` the epsilon and volume of all contacts (functional finger included) are not
-    computed (left 0): the holding retries rank their variants by the holding metrics alone.
+    computed (left 0), nor the holding volume (NaN): the holding retries rank their variants by the
+    holding epsilon alone.
     """
     res = close_fingers(
         hand, q, T_object_palm, energy.sdf, keep_fingers=[finger], step=params.close_step, touch=params.touch,
@@ -849,7 +850,8 @@ def close_and_measure(
     else:
         eps, vol = epsilon_volume(points, -outward, touching, **kw)
     hold = touching & energy.holding_spheres.unsqueeze(0)
-    eps_h, vol_h = epsilon_volume(points, -outward, hold, **kw)
+    # The retries rank variants by the holding epsilon alone: grasps provably open skip the hull.
+    eps_h, vol_h = epsilon_volume(points, -outward, hold, **kw, volume=not holding_only)
     links = torch.zeros(touching.shape[0], hand.tree.n_bodies, dtype=hand.dtype, device=hand.device)
     links = links.index_add_(1, hand.sphere_body, touching.to(hand.dtype)) > 0
     a = hand.dofs_from_joints(qc)

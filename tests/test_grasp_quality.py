@@ -11,7 +11,7 @@ import torch
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
-from stages.grasp_quality import contact_wrenches, epsilon_volume
+from stages.grasp_quality import contact_wrenches, epsilon_volume, origin_outside_hull
 
 
 def quality(points, normals, friction, center=(0.0, 0.0, 0.0), radius=0.05, edges=8, valid=None):
@@ -210,3 +210,38 @@ def test_bad_arguments_say_what_was_expected() -> None:
         epsilon_volume(*args, 0.5, torch.zeros(3), 0.05, edges=2)
     with pytest.raises(ValueError, match="valid"):
         epsilon_volume(args[0], args[1], torch.ones(1, 2, dtype=torch.bool), 0.5, torch.zeros(3), 0.05)
+
+
+def test_epsilon_only_path_skips_hulls_but_not_force_closure() -> None:
+    """``volume=False`` (the planner's holding retries): the same epsilon for closed and open grasps.
+
+    :func:`origin_outside_hull` may only say "outside" where the interior LP of this file (its own
+    formulation: the largest smallest weight) finds the origin not strictly inside; random hand-like
+    grasps of 3-6 frictional contacts on a sphere give both kinds.
+    """
+    rng = np.random.default_rng(11)
+    B, C = 60, 6
+    u = rng.normal(size=(B, C, 3))
+    points = 0.05 * u / np.linalg.norm(u, axis=-1, keepdims=True)
+    # Contacts bunched toward one side in half the grasps, so that many lack closure.
+    points[: B // 2, :, 0] = np.abs(points[: B // 2, :, 0])
+    normals = -points / 0.05 + 0.4 * rng.normal(size=(B, C, 3))
+    valid = rng.random((B, C)) < 0.7
+    valid[:, :3] = True
+    t = lambda a: torch.as_tensor(a)  # noqa: E731
+    eps, vol = epsilon_volume(t(points), t(normals), t(valid), 0.3, torch.zeros(3, dtype=torch.float64), 0.05)
+    eps_only, vol_only = epsilon_volume(t(points), t(normals), t(valid), 0.3, torch.zeros(3, dtype=torch.float64),
+                                        0.05, volume=False)
+    assert torch.equal(eps, eps_only)
+    assert torch.isnan(vol_only).all() and (vol > 0).any()
+    closed = eps > 0
+    assert 5 <= int(closed.sum()) <= B - 5
+    said_outside = np.zeros(B, dtype=bool)
+    for b in range(B):
+        n = normals[b, valid[b]] / np.linalg.norm(normals[b, valid[b]], axis=1, keepdims=True)
+        w = contact_wrenches(points[b, valid[b]], n, 0.3, np.zeros(3), 0.05, 8)
+        said_outside[b] = origin_outside_hull(w)
+        assert not (said_outside[b] and origin_strictly_inside(w))
+    # A closed grasp is never called outside, and the test settles the open ones without a hull.
+    assert not said_outside[closed.numpy()].any()
+    assert said_outside[~closed.numpy()].mean() > 0.9
