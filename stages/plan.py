@@ -916,8 +916,8 @@ def retry_holding(
     contact from any start, so only moving the palm changes its holding contacts. The variants
     close like the grasp (:func:`close_and_measure`), and the one with the largest positive holding
     epsilon that is still functional with penetration within ``max_penetration`` replaces the grasp
-    (its palm pose, energies and metrics with it). Grasps no variant closes keep their first closing, so the retries can only turn a failing
-    grasp into a functional one, never hide a failure. With
+    (its palm pose, energies and metrics with it). Grasps no variant closes keep their first closing,
+    so the retries can only turn a failing grasp into a functional one, never hide a failure. With
     ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
     grasp are not retried: the attempt's result is a functional grasp either way.
     """
