@@ -24,13 +24,16 @@ OFFSET_SCALE so that they do not take the whole step from the joints. The
 palm's roll about its approach axis is a variable too: trials whose pad ended
 within three position tolerances of the point at their sampled roll get a
 second phase that refines the roll as well; the better of the two solutions is
-kept. A trial is *reachable* when the pad is within the position tolerance of
-the meeting point, its normal within the angle tolerance of t, the meeting
-point on the functional part, and no collision sphere of the palm or the
-functional finger penetrates the object (SDF grid) deeper than the penetration
-tolerance. Failed trials are classified (REACH_OUTCOMES) by how far they got:
-no IK solution, only with joints at a limit, wrong pad orientation, meeting
-point off the functional part, or penetration.
+kept. Points whose target lies beyond the finger's reach at every roll
+(:class:`ReachEnvelope`, a roll-invariant test against sampled pad positions)
+skip the solver: their trials keep their start and count as no IK. A trial
+is *reachable* when the pad is within the position tolerance of the meeting
+point, its normal within the angle tolerance of t, the meeting point on the
+functional part, and no collision sphere of the palm or the functional finger
+penetrates the object (SDF grid) deeper than the penetration tolerance.
+Failed trials are classified (REACH_OUTCOMES) by how far they got: no IK
+solution, only with joints at a limit, wrong pad orientation, meeting point
+off the functional part, or penetration.
 
 Each reachable trial is scored by the weighted directional manipulability
 (:mod:`stages.manipulability`); a point keeps its best trial. Scores are
@@ -48,6 +51,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
@@ -64,6 +68,12 @@ NO_IK, JOINT_LIMITS, ORIENTATION, OFF_PART, PENETRATION, REACHABLE = range(len(R
 OFFSET_SCALE = 0.05
 #: Trials whose pad ends within this many position tolerances of the point get the roll phase.
 ROLL_PHASE_RADIUS = 3.0
+#: The reach envelope (:class:`ReachEnvelope`): finger configurations sampled, cell size (m) of its
+#: (height, radius) grid, and the slack (m) added to the tolerances before a point counts as beyond it
+#: (sampling gaps and the cell rounding stay below it: tests/test_reach.py).
+ENVELOPE_SAMPLES = 100_000
+ENVELOPE_CELL = 0.002
+ENVELOPE_SLACK = 0.008
 
 
 def _scatter(base: torch.Tensor, mask: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -209,6 +219,54 @@ class FingerChain:
         rot = torch.where(hinge, ax, torch.zeros_like(ax))
         axis = (R @ self.pad_axis.unsqueeze(-1)).squeeze(-1)
         return PadState(pad, normal, axis, lin @ self.coupling, rot @ self.coupling)
+
+
+class ReachEnvelope:
+    """Where the functional pad can be, in coordinates a palm placement's roll does not change.
+
+    A placement puts the palm's contact point c on the approach point and its approach axis a
+    along -n; the roll about that axis through c is free (sampled, then refined). The target's
+    height h = (x - c) . a and radius rho = |(x - c) - h a| about the axis are therefore the
+    same for every roll: a point whose (h, rho) is farther from every pad position the finger can
+    take than the position tolerance plus the meeting radius cannot be reached at any roll, and
+    its trials need no IK. The pad positions come from ``samples`` finger configurations and pad
+    offsets drawn uniformly (fixed seed: the envelope is the hand's), marked on a grid of ``cell``
+    metres; the distance to them is the grid's Euclidean distance transform.
+    """
+
+    def __init__(self, chain: FingerChain, samples: int = ENVELOPE_SAMPLES, cell: float = ENVELOPE_CELL,
+                 pad_cells: int = 64) -> None:
+        hand = chain.hand
+        gen = torch.Generator().manual_seed(0)
+        F = len(chain.dofs)
+        u = torch.rand(samples, F + 1, generator=gen, dtype=hand.dtype).to(hand.device)
+        a = chain.lower + (chain.upper - chain.lower) * u[:, :F]
+        s = chain.span_lo + (chain.span_hi - chain.span_lo) * u[:, F]
+        h, rho = self.coordinates(hand, chain.pad(a, s).position)
+        self.cell, self.pad_cells = cell, pad_cells
+        self.h0 = float(h.min()) - pad_cells * cell
+        i = ((h.cpu().numpy() - self.h0) / cell).round().astype(np.int64)
+        j = (rho.cpu().numpy() / cell).round().astype(np.int64)
+        occupied = np.zeros((int(i.max()) + pad_cells + 1, int(j.max()) + pad_cells + 1), dtype=bool)
+        occupied[i, j] = True
+        #: (Nh, Nrho) metres from each cell to the nearest occupied one.
+        self.grid = torch.as_tensor(distance_transform_edt(~occupied) * cell, dtype=hand.dtype, device=hand.device)
+
+    @staticmethod
+    def coordinates(hand: HandModel, x_palm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Height (...,) along the palm's approach axis and radius (...,) about it of palm-frame points, m."""
+        v = x_palm - hand.palm_point
+        h = v @ hand.palm_approach
+        return h, torch.linalg.norm(v - h.unsqueeze(-1) * hand.palm_approach, dim=-1)
+
+    def distance(self, h: torch.Tensor, rho: torch.Tensor) -> torch.Tensor:
+        """Distance (...,) in the (h, rho) plane from targets to the nearest pad cell, m (inf beyond the grid,
+        which reaches ``pad_cells`` cells past the pad positions)."""
+        i = ((h - self.h0) / self.cell).round().long()
+        j = (rho / self.cell).round().long()
+        inside = (i >= 0) & (i < self.grid.shape[0]) & (j < self.grid.shape[1])
+        d = self.grid[i.clamp(0, self.grid.shape[0] - 1), j.clamp(max=self.grid.shape[1] - 1)]
+        return torch.where(inside, d, torch.full_like(d, math.inf))
 
 
 @dataclass(frozen=True)
@@ -526,6 +584,10 @@ def run(
     target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
     direction = t @ R  # R^T t for every placement, (N * K, 3)
     a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(N * K, F, generator=gen, dtype=dt).to(dev)
+    # Points beyond the finger's reach at any roll skip the IK (their trials stay at the start).
+    h, rho = ReachEnvelope.coordinates(hand, target)
+    margin = params.position_tolerance + params.meeting_radius + ENVELOPE_SLACK
+    beyond = ReachEnvelope(chain).distance(h, rho) > margin
 
     outcome = torch.empty(N * K, dtype=torch.long, device=dev)
     score = torch.zeros(N * K, dtype=dt, device=dev)
@@ -539,9 +601,16 @@ def run(
     for start in range(0, N * K, params.batch_size):
         sl = slice(start, min(start + params.batch_size, N * K))
         report(start / (N * K), "IK")
-        res = _first_phase(chain, target[sl], direction[sl], a0[sl], params)
+        out = beyond[sl]
+        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], dataclasses.replace(params, iterations=0),
+                           refine_roll=False)  # the start, kept by the trials beyond reach
+        if not bool(out.all()):
+            go = ~out
+            solved = _first_phase(chain, target[sl][go], direction[sl][go], a0[sl][go], params)
+            res = IKResult(**{f.name: _scatter(getattr(res, f.name), go, getattr(solved, f.name))
+                              for f in dataclasses.fields(IKResult)})
         # The roll phase only for trials already near the point: it refines, it does not search.
-        near = res.position_error <= ROLL_PHASE_RADIUS * params.position_tolerance
+        near = (res.position_error <= ROLL_PHASE_RADIUS * params.position_tolerance) & ~out
         if params.roll_iterations and bool(near.any()):
             fine = solve_pad_ik(
                 chain, target[sl][near], direction[sl][near], res.dofs[near],

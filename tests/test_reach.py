@@ -102,6 +102,39 @@ def test_reachable_points_recheck_with_plain_forward_kinematics(remote_case) -> 
     assert out.vertex_score.shape == (len(obj.mesh.vertices),)
 
 
+@pytest.mark.parametrize(("hand_name", "finger"), [("shadow", "ff"), ("shadow", "th"), ("barrett", "f1")])
+def test_reach_envelope_skips_only_targets_no_configuration_reaches(hand_name: str, finger: str) -> None:
+    """Targets the envelope calls beyond reach are farther than the tolerances from every pad position.
+
+    Reference: 500,000 fresh configurations and pad offsets (another seed than the envelope's), by
+    plain forward kinematics; the roll-invariant distance of a target to them bounds what any roll
+    can reach. Targets are drawn around the finger's workspace so that both kinds occur.
+    """
+    hand = hand_of(hand_name)
+    chain = reach.FingerChain(hand, finger)
+    env = reach.ReachEnvelope(chain)
+    g = torch.Generator().manual_seed(7)
+    F = len(chain.dofs)
+    u = torch.rand(500_000, F + 1, generator=g, dtype=torch.float64)
+    a = chain.lower + (chain.upper - chain.lower) * u[:, :F]
+    s = chain.span_lo + (chain.span_hi - chain.span_lo) * u[:, F]
+    h_ref, rho_ref = reach.ReachEnvelope.coordinates(hand, chain.pad(a, s).position)
+    # Every reference pad position lies inside the envelope (sampling gaps below the slack).
+    assert float(env.distance(h_ref, rho_ref).max()) <= reach.ENVELOPE_SLACK
+    # Targets: reference pad positions pushed outward by 0-80 mm.
+    n = 1000
+    pick = torch.randint(0, len(h_ref), (n,), generator=g)
+    push = 0.08 * torch.rand(n, 2, generator=g, dtype=torch.float64)
+    sign = torch.where(torch.rand(n, generator=g) < 0.5, -1.0, 1.0).to(torch.float64)
+    h_t, rho_t = h_ref[pick] + sign * push[:, 0], rho_ref[pick] + push[:, 1]
+    params = reach.ReachParams()
+    margin = params.position_tolerance + params.meeting_radius + reach.ENVELOPE_SLACK
+    beyond = env.distance(h_t, rho_t) > margin
+    assert 0.2 < float(beyond.float().mean()) < 0.9
+    nearest = torch.cdist(torch.stack([h_t, rho_t], -1)[beyond], torch.stack([h_ref, rho_ref], -1)).amin(-1)
+    assert float(nearest.min()) > params.position_tolerance + params.meeting_radius
+
+
 def test_brute_force_rarely_finds_what_the_stage_missed(remote_case) -> None:
     obj, hand, samples, finger, out = remote_case
     rng = np.random.default_rng(0)
