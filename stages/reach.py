@@ -74,6 +74,8 @@ ROLL_PHASE_RADIUS = 3.0
 ENVELOPE_SAMPLES = 100_000
 ENVELOPE_CELL = 0.002
 ENVELOPE_SLACK = 0.008
+#: Below this many trials the IK costs less than building the envelope: every trial is solved.
+ENVELOPE_MIN_TRIALS = 8192
 
 
 def _scatter(base: torch.Tensor, mask: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -242,7 +244,9 @@ class ReachEnvelope:
         u = torch.rand(samples, F + 1, generator=gen, dtype=hand.dtype).to(hand.device)
         a = chain.lower + (chain.upper - chain.lower) * u[:, :F]
         s = chain.span_lo + (chain.span_hi - chain.span_lo) * u[:, F]
-        h, rho = self.coordinates(hand, chain.pad(a, s).position)
+        R, p, _ = hand.tree.forward_body(chain.joint_values(a), chain.pad_body)  # the pad without Jacobians
+        local = chain.pad_point + s.unsqueeze(-1) * chain.pad_axis
+        h, rho = self.coordinates(hand, p + (R @ local.unsqueeze(-1)).squeeze(-1))
         self.cell, self.pad_cells = cell, pad_cells
         self.h0 = float(h.min()) - pad_cells * cell
         i = ((h.cpu().numpy() - self.h0) / cell).round().astype(np.int64)
@@ -584,10 +588,14 @@ def run(
     target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
     direction = t @ R  # R^T t for every placement, (N * K, 3)
     a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(N * K, F, generator=gen, dtype=dt).to(dev)
-    # Points beyond the finger's reach at any roll skip the IK (their trials stay at the start).
+    # Points beyond the finger's reach at any roll skip the IK (their trials stay at the start); the
+    # result is the same without the test, which only saves time.
     h, rho = ReachEnvelope.coordinates(hand, target)
     margin = params.position_tolerance + params.meeting_radius + ENVELOPE_SLACK
-    beyond = ReachEnvelope(chain).distance(h, rho) > margin
+    if N * K >= ENVELOPE_MIN_TRIALS:
+        beyond = ReachEnvelope(chain).distance(h, rho) > margin
+    else:
+        beyond = torch.zeros(N * K, dtype=torch.bool, device=dev)
 
     outcome = torch.empty(N * K, dtype=torch.long, device=dev)
     score = torch.zeros(N * K, dtype=dt, device=dev)
@@ -602,12 +610,13 @@ def run(
         sl = slice(start, min(start + params.batch_size, N * K))
         report(start / (N * K), "IK")
         out = beyond[sl]
-        res = solve_pad_ik(chain, target[sl], direction[sl], a0[sl], dataclasses.replace(params, iterations=0),
-                           refine_roll=False)  # the start, kept by the trials beyond reach
-        if not bool(out.all()):
-            go = ~out
-            solved = _first_phase(chain, target[sl][go], direction[sl][go], a0[sl][go], params)
-            res = IKResult(**{f.name: _scatter(getattr(res, f.name), go, getattr(solved, f.name))
+        res = _first_phase(chain, target[sl][~out], direction[sl][~out], a0[sl][~out], params)
+        if bool(out.any()):  # trials beyond reach keep their start
+            start = solve_pad_ik(chain, target[sl][out], direction[sl][out], a0[sl][out],
+                                 dataclasses.replace(params, iterations=0), refine_roll=False)
+            res = IKResult(**{f.name: torch.empty((len(out), *getattr(res, f.name).shape[1:]),
+                                                  dtype=getattr(res, f.name).dtype, device=dev)
+                              .index_put_((out,), getattr(start, f.name)).index_put_((~out,), getattr(res, f.name))
                               for f in dataclasses.fields(IKResult)})
         # The roll phase only for trials already near the point: it refines, it does not search.
         near = (res.position_error <= ROLL_PHASE_RADIUS * params.position_tolerance) & ~out
