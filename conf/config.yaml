@@ -93,8 +93,7 @@ simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py
   pre_grasp_offset: 0.05
   close_time: 0.25          # fingers close on the held object
   settle_time: 0.2          # released: half without gravity (then the lift reference), half with
-  open_margin: 1.0          # rad the closing DOF start open from the plan (clamped to the limits): wider than
-                            # simulate's 0.3, since here contacts stay on from the pre-grasp pose
+  open_margin: 0.3          # rad the closing DOF start open from the plan (the approach runs with contacts off)
   squeeze: 0.4              # rad beyond the plan, holding fingers touching the object
   squeeze_distance: 0.005   # m: a link this close "touches"
   lift_height: 0.1
