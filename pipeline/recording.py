@@ -395,6 +395,21 @@ def _log_plan(
         rec.log("grasp/info", rr.TextLog("; ".join(grasp_caption(obj, hand, grasps, int(i)))))
 
 
+def log_function_marks(rec: rr.RecordingStream, obj: ObjectModel, root: str, diag: float) -> None:
+    """Log the functional point and the direction t (static, object frame) under ``root``; ``diag`` (m),
+    the mesh's bounding-box diagonal, scales the marks."""
+    p = np.asarray(obj.functional_point, dtype=np.float64)
+    t = np.asarray(obj.function_direction, dtype=np.float64)
+    mark = _rgba8(np.array(MARK_RGBA[:3]))
+    rec.log(f"{root}/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
+    length = 0.16 * diag
+    rec.log(
+        f"{root}/function_direction",
+        rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]),
+        static=True,
+    )
+
+
 def _log_all(
     rec: rr.RecordingStream,
     obj: ObjectModel,
@@ -421,16 +436,7 @@ def _log_all(
             rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_normals=normals, vertex_colors=colors),
             static=True,
         )
-    p = np.asarray(obj.functional_point, dtype=np.float64)
-    t = np.asarray(obj.function_direction, dtype=np.float64)
-    mark = _rgba8(np.array(MARK_RGBA[:3]))
-    rec.log("object/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
-    length = 0.16 * diag
-    rec.log(
-        "object/function_direction",
-        rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]),
-        static=True,
-    )
+    log_function_marks(rec, obj, "object", diag)
 
     points = np.asarray(samples.points, dtype=np.float64)
     colors = point_colors(reach)

@@ -44,7 +44,7 @@ import rerun.blueprint as rrb
 from PIL import Image, ImageDraw
 
 from pipeline.figures import PosedGeom, _ensure_egl, _font
-from pipeline.recording import _log_geoms, _rgba8
+from pipeline.recording import _log_geoms, _rgba8, log_function_marks
 from stages.artifacts import SimResults
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -64,8 +64,6 @@ from stages.simulate import (
 TIMELINE = "sim_time"
 #: Object mesh colour in the recording (the simulation scene's object colour).
 OBJECT_RGBA = (0.85, 0.55, 0.2, 1.0)
-#: Functional point and direction t (as in :mod:`pipeline.figures`).
-MARK_RGBA = (0.10, 0.72, 0.22, 1.0)
 #: GIF camera: azimuth and elevation, degrees (MuJoCo's free camera), and the factor on the framed extent.
 CAMERA_AZIMUTH = 135.0
 CAMERA_ELEVATION = -20.0
@@ -406,16 +404,7 @@ def log_tool(rec: rr.RecordingStream, obj: ObjectModel) -> float:
         ),
         static=True,
     )
-    p = np.asarray(obj.functional_point, dtype=np.float64)
-    t = np.asarray(obj.function_direction, dtype=np.float64)
-    mark = _rgba8(np.array(MARK_RGBA[:3]))[0]
-    rec.log("world/object/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
-    length = 0.16 * diag
-    rec.log(
-        "world/object/function_direction",
-        rr.Arrows3D(origins=[p - length * t], vectors=[length * t], colors=mark, labels=["t"]),
-        static=True,
-    )
+    log_function_marks(rec, obj, "world/object", diag)
     return diag
 
 
