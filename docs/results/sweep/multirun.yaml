@@ -121,11 +121,10 @@ hydra:
     - outputs.figures=false
     - outputs.recording=false
     - outputs.animation=false
-    - store.path=/tmp/sw5/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false,store.path=/tmp/sw5/store
+    override_dirname: +hand=shadow,barrett,+object=aerosol,drill,remote,remote_slim,spray,spray_small,ycb_drill,ycb_spray,outputs.animation=false,outputs.figures=false,outputs.recording=false
     id: ???
     num: ???
     config_name: config
@@ -180,7 +179,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/sw5/store
+  path: outputs/store
   branch: main
   tag: null
 sample:
@@ -248,7 +247,7 @@ simulate:
   pre_grasp_offset: 0.05
   close_time: 0.25
   settle_time: 0.2
-  open_margin: 1.0
+  open_margin: 0.3
   squeeze: 0.4
   squeeze_distance: 0.005
   lift_height: 0.1

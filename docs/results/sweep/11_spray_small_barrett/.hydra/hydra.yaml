@@ -121,11 +121,10 @@ hydra:
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
-    - store.path=/tmp/sw5/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=barrett,+object=spray_small,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw5/store
+    override_dirname: +hand=barrett,+object=spray_small,outputs.animation=False,outputs.figures=False,outputs.recording=False
     id: '11'
     num: 11
     config_name: config

@@ -121,11 +121,10 @@ hydra:
     - outputs.figures=False
     - outputs.recording=False
     - outputs.animation=False
-    - store.path=/tmp/sw5/store
   job:
     name: __main__
     chdir: false
-    override_dirname: +hand=shadow,+object=ycb_spray,outputs.animation=False,outputs.figures=False,outputs.recording=False,store.path=/tmp/sw5/store
+    override_dirname: +hand=shadow,+object=ycb_spray,outputs.animation=False,outputs.figures=False,outputs.recording=False
     id: '14'
     num: 14
     config_name: config

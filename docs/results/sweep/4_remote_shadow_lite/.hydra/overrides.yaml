@@ -3,4 +3,3 @@
 - outputs.figures=False
 - outputs.recording=False
 - outputs.animation=False
-- store.path=/tmp/sw5/store

@@ -16,7 +16,7 @@ outputs:
   recording: false
   animation: false
 store:
-  path: /tmp/sw5/store
+  path: outputs/store
   branch: main
   tag: null
 sample:
@@ -84,7 +84,7 @@ simulate:
   pre_grasp_offset: 0.05
   close_time: 0.25
   settle_time: 0.2
-  open_margin: 1.0
+  open_margin: 0.3
   squeeze: 0.4
   squeeze_distance: 0.005
   lift_height: 0.1
