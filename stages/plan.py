@@ -583,7 +583,7 @@ class FunctionalTracker:
         R, p = T[:, :3, :3], T[:, :3, 3]
         target = (R.transpose(-1, -2) @ (self.point - p).unsqueeze(-1)).squeeze(-1)
         a0 = a[:, self.chain.dofs]
-        res = solve_pad_ik(self.chain, target, self.direction @ R, a0, self.params, refine_roll=False)
+        res = solve_pad_ik(self.chain, target, self.direction @ R, a0, self.params, refine_roll=False, errors=False)
         v = self.space.variables
         out = x.clone()
         free = res.dofs[:, self.cols].to(x.dtype)

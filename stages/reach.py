@@ -387,6 +387,7 @@ def solve_pad_ik(
     refine_roll: bool = True,
     s0: torch.Tensor | None = None,
     m0: torch.Tensor | None = None,
+    errors: bool = True,
 ) -> IKResult:
     """Task-priority damped least squares: pad on ``target_palm``, facing ``direction_palm`` (B, 3), from ``a0`` (B, F).
 
@@ -396,7 +397,9 @@ def solve_pad_ik(
     ``refine_roll`` the palm's roll about its approach axis through its contact point
     (turning the palm by phi is turning the target by -phi in the palm frame). The
     returned roll composes as ``T_object_palm @ roll_about_approach(chain, roll)``. ``s0`` (B,)
-    and ``m0`` (B, 2) start the pad and meeting offsets (default 0).
+    and ``m0`` (B, 2) start the pad and meeting offsets (default 0). With ``errors`` False (and no
+    ``refine_roll``, which compares errors) the final pose is not evaluated: position and angle errors
+    are NaN and ``at_limit`` False, for callers that keep only the variables (the planner's tracker).
     """
     B, F = a0.shape
     dt, dev = a0.dtype, a0.device
@@ -483,6 +486,9 @@ def solve_pad_ik(
             k += 2
         if roll_now:
             phi = torch.remainder(phi + step[:, k] + math.pi, 2 * math.pi) - math.pi
+    if not errors and not refine_roll:
+        nan = torch.full((B,), math.nan, dtype=dt, device=dev)
+        return IKResult(a, s, m, phi, nan, nan, torch.zeros(B, dtype=torch.bool, device=dev))
     last = evaluate(refine_roll)
     if first is None:
         return last
