@@ -333,3 +333,19 @@ def test_tagged_run_can_be_repeated(tmp_path: Path) -> None:
     assert again.status() == {"sample": "cached"} and again.snapshot == first.snapshot
     with pytest.raises(UserInputError, match="'v1'"):
         run(overrides(store, "store.tag=v1", "sample.points=40"))  # v1 names the earlier snapshot
+
+
+@pytest.mark.parametrize("section", ["sample", "reach", "cluster", "plan", "simulate"])
+def test_config_sections_are_the_stage_defaults(section: str) -> None:
+    """conf/config.yaml and each stage's parameter defaults cannot drift apart.
+
+    A stage called without Hydra (``stages.<name>.run(<Name>Params(), ...)``) must do what the
+    pipeline does. An edit of config.yaml that changed simulate.open_margin along with
+    execute.open_margin went unnoticed until this test existed.
+    """
+    import importlib
+
+    module = importlib.import_module(f"stages.{section}")
+    cls = getattr(module, f"{section.capitalize()}Params")
+    cfg = compose(["+object=drill", "+hand=shadow"])
+    assert cls.from_config(cfg[section]) == cls()
