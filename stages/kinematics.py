@@ -60,12 +60,12 @@ class BodyPoses:
 
     def transform_points(self, body: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """World positions (..., k, 3) of body-frame ``points`` (k, 3) on bodies ``body`` (k,)."""
-        R = self.R[..., body, :, :]
-        return torch.einsum("...kij,kj->...ki", R, points) + self.p[..., body, :]
+        R = self.R.index_select(-3, body)  # faster than advanced indexing and einsum on small batches
+        return (R @ points.unsqueeze(-1)).squeeze(-1) + self.p.index_select(-2, body)
 
     def rotate_vectors(self, body: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
         """World directions (..., k, 3) of body-frame ``vectors`` (k, 3) on bodies ``body`` (k,)."""
-        return torch.einsum("...kij,kj->...ki", self.R[..., body, :, :], vectors)
+        return (self.R.index_select(-3, body) @ vectors.unsqueeze(-1)).squeeze(-1)
 
     def homogeneous(self) -> torch.Tensor:
         """All body poses as homogeneous matrices, (..., n_bodies, 4, 4)."""
