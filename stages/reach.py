@@ -594,12 +594,11 @@ def run(
     target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
     direction = t @ R  # R^T t for every placement, (N * K, 3)
     a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(N * K, F, generator=gen, dtype=dt).to(dev)
-    # Points beyond the finger's reach at any roll skip the IK (their trials stay at the start); the
-    # result is the same without the test, which only saves time.
-    h, rho = ReachEnvelope.coordinates(hand, target)
-    margin = params.position_tolerance + params.meeting_radius + ENVELOPE_SLACK
+    # Points beyond the finger's reach at any roll skip the IK (their trials stay at the start and count
+    # as no IK): the reachable points and their scores are those of solving every trial.
     if N * K >= ENVELOPE_MIN_TRIALS:
-        beyond = ReachEnvelope(chain).distance(h, rho) > margin
+        margin = params.position_tolerance + params.meeting_radius + ENVELOPE_SLACK
+        beyond = ReachEnvelope(chain).distance(*ReachEnvelope.coordinates(hand, target)) > margin
     else:
         beyond = torch.zeros(N * K, dtype=torch.bool, device=dev)
 
