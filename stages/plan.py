@@ -661,6 +661,17 @@ class Finished:
     epsilon_holding: np.ndarray
     volume_holding: np.ndarray
 
+    def pad_on_part(self, params: PlanParams) -> np.ndarray:
+        """(G,) bool: the functional pad touches the part (within the functional distance and angle)."""
+        return (self.functional_distance <= params.functional_distance) & (
+            self.functional_angle <= math.radians(params.functional_angle_deg)
+        )
+
+    def usable(self, params: PlanParams) -> np.ndarray:
+        """(G,) bool: the pad on the part and penetration within ``max_penetration``: a functional grasp
+        once the holding contacts give force closure."""
+        return self.pad_on_part(params) & (self.terms["penetration"] <= params.max_penetration)
+
 
 def pad_segment(hand: HandModel, finger: str, q: torch.Tensor, T_object_palm: torch.Tensor) -> torch.Tensor:
     """Points (B, PAD_SAMPLES, 3) along the finger's pad segment (``pad.span``), object frame."""
@@ -901,7 +912,7 @@ def retry_holding(
 ) -> Finished:
     """Re-close functional grasps whose holding contacts lack force closure from perturbed holding postures.
 
-    For every finished grasp whose functional finger is on the part (``functional_ok``) and whose
+    For every finished grasp whose functional finger is on the part (:meth:`Finished.pad_on_part`) and whose
     penetration is within ``max_penetration`` but whose holding epsilon is 0, ``holding_retries``
     variants of its closed posture are drawn: each DOF that drives no joint of the functional finger
     (:func:`holding_dofs`: the other fingers, the thumb's rotation and opposition, a spread not
@@ -921,10 +932,7 @@ def retry_holding(
     ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
     grasp are not retried: the attempt's result is a functional grasp either way.
     """
-    functional_ok = (done.functional_distance <= params.functional_distance) & (
-        done.functional_angle <= math.radians(params.functional_angle_deg)
-    )
-    usable = functional_ok & (done.terms["penetration"] <= params.max_penetration)
+    usable = done.usable(params)
     retry = usable & (done.epsilon_holding <= 0)
     if groups is not None:
         solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
@@ -968,11 +976,7 @@ def retry_holding(
         q_var = refine_functional_finger(hand, energy, finger, q_var, T_var, functional_point, direction, params)
     var = close_and_measure(hand, energy, finger, T_var, q_var, params, direction, object_center,
                             object_radius, friction, holding_only=True)
-    functional = (var.functional_distance <= params.functional_distance) & (
-        var.functional_angle <= math.radians(params.functional_angle_deg)
-    )
-    ok = functional & (var.terms["penetration"] <= params.max_penetration)
-    score = np.where(ok, var.epsilon_holding, 0.0).reshape(-1, V)
+    score = np.where(var.usable(params), var.epsilon_holding, 0.0).reshape(-1, V)
     best = score.argmax(axis=1)
     # The chosen variants closed again with every metric (closing is deterministic: the same grasp).
     won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
@@ -1148,11 +1152,9 @@ def _run(
     seconds = time.perf_counter() - t_start
 
     attempt = np.asarray(attempt_of, dtype=np.int64)
-    functional_ok = (done.functional_distance <= params.functional_distance) & (
-        done.functional_angle <= math.radians(params.functional_angle_deg)
-    )
+    functional_ok = done.pad_on_part(params)
     force_closure = done.epsilon_holding > 0
-    success = functional_ok & (done.terms["penetration"] <= params.max_penetration) & force_closure
+    success = done.usable(params) & force_closure
     # Each attempt's grasps by energy after closing ("energy"), or the functional grasps first ("verified").
     primary = ~success if params.rank == "verified" else np.zeros_like(success)
     order = np.lexsort((done.terms["energy"], primary, attempt))
