@@ -130,6 +130,13 @@ class KinematicTree:
         K = K - K.transpose(-1, -2)
         self._K, self._K2 = K, K @ K
         self._eye = torch.eye(3, dtype=dtype, device=self.device)
+        # Hinges about a coordinate axis (+-e_k, most hand joints) turn two columns of R instead of a
+        # 3 x 3 product: (k, i, j, sign) with (k, i, j) cyclic, else None.
+        self._axis_cols: list[tuple[int, int, int, float] | None] = []
+        for axis in np.asarray(model.jnt_axis, dtype=np.float64):
+            k = int(np.argmax(np.abs(axis)))
+            aligned = abs(abs(axis[k]) - 1.0) < 1e-12 and np.count_nonzero(axis) == 1
+            self._axis_cols.append((k, (k + 1) % 3, (k + 2) % 3, float(np.sign(axis[k]))) if aligned else None)
         self._has_offset = [bool(np.any(model.body_pos[b] != 0)) for b in range(model.nbody)]
         self._has_rotation = [bool(np.any(model.body_quat[b] != (1, 0, 0, 0))) for b in range(model.nbody)]
         self._has_anchor = [bool(np.any(model.jnt_pos[j] != 0)) for j in range(model.njnt)]
@@ -223,8 +230,19 @@ class KinematicTree:
             joints[j] = (axis_w, anchor_w)
             if self.is_hinge[j]:
                 # Rotation about the joint axis through the anchor.
-                angle = q[..., j, None, None]
-                R = R @ (self._eye + torch.sin(angle) * self._K[j] + (1 - torch.cos(angle)) * self._K2[j])
+                cols = self._axis_cols[j]
+                if cols is None:
+                    angle = q[..., j, None, None]
+                    R = R @ (self._eye + torch.sin(angle) * self._K[j] + (1 - torch.cos(angle)) * self._K2[j])
+                else:
+                    # R @ Rot(sign e_k, angle): columns i and j turn in their plane, column k stays.
+                    k, i, i2, sign = cols
+                    angle = q[..., j, None]
+                    c, s = torch.cos(angle), sign * torch.sin(angle)
+                    ci, cj = R[..., :, i], R[..., :, i2]
+                    out = [R[..., :, 0], R[..., :, 1], R[..., :, 2]]
+                    out[i], out[i2] = c * ci + s * cj, c * cj - s * ci
+                    R = torch.stack(out, dim=-1)
                 p = anchor_w - R @ self.joint_pos[j] if self._has_anchor[j] else anchor_w
             else:
                 p = p + axis_w * q[..., j : j + 1]

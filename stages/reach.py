@@ -465,15 +465,15 @@ def solve_pad_ik(
         # Primary task: pad position, damped pseudo-inverse.
         P = J_pos.transpose(-1, -2) @ torch.linalg.inv(J_pos @ J_pos.transpose(-1, -2) + lam2 * eye3)
         step = (P @ e_pos.unsqueeze(-1)).squeeze(-1)
-        # Secondary task in the position task's null space: turn the pad normal toward t
-        # (skipped when three or fewer variables leave no null space).
+        # Secondary task in the position task's null space N = I - P J_pos: turn the pad normal toward t
+        # (skipped when three or fewer variables leave no null space). N is never formed: J_rot N =
+        # J_rot - (J_rot P) J_pos and N v = v - P (J_pos v) cost 3 x 3 products instead of n x n ones.
         if params.orientation_weight > 0 and n_var > 3:
-            N = torch.eye(n_var, dtype=dt, device=dev) - P @ J_pos
-            JrN = J_rot @ N
+            JrN = J_rot - (J_rot @ P) @ J_pos
             rest = e_rot - (J_rot @ step.unsqueeze(-1)).squeeze(-1)
             inner = JrN @ JrN.transpose(-1, -2) + (lam2 / params.orientation_weight**2) * eye3
             step2 = JrN.transpose(-1, -2) @ torch.linalg.solve(inner, rest.unsqueeze(-1))
-            step = step + (N @ step2).squeeze(-1)
+            step = step + (step2 - P @ (J_pos @ step2)).squeeze(-1)
         step = step.clamp(-params.max_step, params.max_step)
         a = torch.maximum(torch.minimum(a + step[:, :F], hi), lo)
         k = F
