@@ -241,3 +241,48 @@ def test_drill_region_lies_behind_the_trigger_above_the_battery() -> None:
           + ", ".join(f"{n} {c}" for n, c in zip(REACH_OUTCOMES, why.tolist(), strict=True)))
     assert len(points) >= 5
     assert behind.all() and above_battery.all()
+
+
+@pytest.mark.parametrize(("obj_name", "hand_name"), [("drill", "shadow"), ("remote", "shadow"), ("spray", "barrett")])
+def test_benchmark_sequential_reference_solves_the_stage_problem(obj_name: str, hand_name: str) -> None:
+    """benchmarks/bench_reach.py's sequential reference (pinocchio, one trial at a time) must do the stage's work:
+    from the same placements and starts it ends where the batched phases end (fixed roll with pruning, then the
+    roll phase), so the benchmark's ratio compares equal problems."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_reach.py"
+    spec = importlib.util.spec_from_file_location("bench_reach", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+
+    cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
+    obj, hand = load_object(cfg["object"]), HandModel.load(cfg["hand"]["metadata"])
+    samples = sample.run(SAMPLE, obj, seed=0)
+    finger = reach.resolve_functional_finger(hand, obj)
+    chain, params = reach.FingerChain(hand, finger), reach.ReachParams()
+    gen = torch.Generator().manual_seed(1)
+    T = reach.palm_placements(hand, samples.points, samples.normals, 8, gen).reshape(-1, 4, 4)
+    R, p = T[:, :3, :3], T[:, :3, 3]
+    target = (R.transpose(-1, -2) @ (torch.as_tensor(obj.functional_point) - p).unsqueeze(-1)).squeeze(-1)
+    direction = torch.as_tensor(obj.function_direction) @ R
+    a0 = chain.lower + (chain.upper - chain.lower) * torch.rand(len(T), len(chain.dofs), generator=gen,
+                                                                dtype=torch.float64)
+    # Trials near the point exercise every phase: keep those the first phase brings within the roll radius.
+    first = reach._first_phase(chain, target, direction, a0, params)
+    near = first.position_error <= reach.ROLL_PHASE_RADIUS * params.position_tolerance
+    pick = torch.cat([torch.nonzero(near).flatten()[:12], torch.nonzero(~near).flatten()[:12]])
+    fine = reach.solve_pad_ik(chain, target[pick], direction[pick], first.dofs[pick],
+                              dataclasses.replace(params, iterations=0), refine_roll=True,
+                              s0=first.pad_offset[pick], m0=first.meeting_offset[pick])
+    solver = bench.SequentialIK(hand, chain, params)
+    assert int(near[pick].sum()) >= 4
+    for k, i in enumerate(pick.tolist()):
+        ref = solver.solve(target[i].numpy(), direction[i].numpy(), a0[i].numpy())
+        ours = fine if bool(near[i]) else first
+        j = k if bool(near[i]) else i
+        np.testing.assert_allclose(ref["a"], ours.dofs[j].numpy(), atol=1e-7)
+        assert ref["s"] == pytest.approx(float(ours.pad_offset[j]), abs=1e-8)
+        np.testing.assert_allclose(ref["m"], ours.meeting_offset[j].numpy(), atol=1e-8)
+        assert ref["phi"] == pytest.approx(float(ours.roll[j]), abs=1e-7)
+        assert ref["err"] == pytest.approx(float(ours.position_error[j]), abs=1e-8)
