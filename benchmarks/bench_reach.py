@@ -38,6 +38,11 @@ from stages.reach import OFFSET_SCALE
 CASES = [("drill", "shadow"), ("spray", "shadow"), ("remote", "shadow"), ("spray", "barrett"), ("aerosol", "barrett")]
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """u x v of 3-vectors; np.cross costs about 15 us a call, 14 times this."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
 class SequentialIK:
     """The reach stage's solver (:func:`stages.reach.solve_pad_ik` and its phases in :func:`stages.reach.run`) for
     one trial at a time: pinocchio forward kinematics and frame Jacobians, numpy for the task-priority step.
@@ -66,6 +71,7 @@ class SequentialIK:
         self.K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
         self.params = params
         self.iterations = 0  # counted, for the per-iteration cost
+        self.eye3 = np.eye(3)
 
     def pad(self, a: np.ndarray, s: float) -> tuple[np.ndarray, ...]:
         """Pad position, normal, axis (3,) and Jacobians J_pos, J_rot (3, F) in the palm frame."""
@@ -107,22 +113,22 @@ class SequentialIK:
                 cols_pos.append(-OFFSET_SCALE * basis_now)
                 cols_rot.append(np.zeros((3, 2)))
             if rolled:
-                cols_pos.append(np.cross(self.axis, tgt - self.c)[:, None])
+                cols_pos.append(_cross(self.axis, tgt - self.c)[:, None])
                 cols_rot.append(self.axis[:, None])
             Jp, Jr = np.hstack(cols_pos), np.hstack(cols_rot)
             e_pos = tgt - pad
-            e_rot = np.cross(normal, dirn)
+            e_rot = _cross(normal, dirn)
             Jr = Jr - np.outer(normal, normal @ Jr)
-            P = Jp.T @ np.linalg.inv(Jp @ Jp.T + lam2 * np.eye(3))
+            P = Jp.T @ np.linalg.inv(Jp @ Jp.T + lam2 * self.eye3)
             step = P @ e_pos
             if p.orientation_weight > 0 and Jp.shape[1] > 3:
                 JrN = Jr - (Jr @ P) @ Jp
                 rest = e_rot - Jr @ step
-                inner = JrN @ JrN.T + (lam2 / p.orientation_weight**2) * np.eye(3)
+                inner = JrN @ JrN.T + (lam2 / p.orientation_weight**2) * self.eye3
                 step2 = JrN.T @ np.linalg.solve(inner, rest)
                 step = step + step2 - P @ (Jp @ step2)
-            step = np.clip(step, -p.max_step, p.max_step)
-            x["a"] = np.clip(x["a"] + step[:F], self.lo, self.hi)
+            step = np.minimum(np.maximum(step, -p.max_step), p.max_step)
+            x["a"] = np.minimum(np.maximum(x["a"] + step[:F], self.lo), self.hi)
             k = F
             if slide:
                 x["s"] = float(np.clip(x["s"] + OFFSET_SCALE * step[k], *self.span))
