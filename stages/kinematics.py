@@ -131,7 +131,7 @@ class KinematicTree:
         self._K, self._K2 = K, K @ K
         self._eye = torch.eye(3, dtype=dtype, device=self.device)
         # Hinges about a coordinate axis (+-e_k, most hand joints) turn two columns of R instead of a
-        # 3 x 3 product: (k, i, j, sign) with (k, i, j) cyclic, else None.
+        # 3 x 3 product: (k, i, i2, sign) with (k, i, i2) cyclic, else None.
         self._axis_cols: list[tuple[int, int, int, float] | None] = []
         for axis in np.asarray(model.jnt_axis, dtype=np.float64):
             k = int(np.argmax(np.abs(axis)))
