@@ -47,6 +47,7 @@ cluster:                    # HDBSCAN refinement (stages/cluster.py)
   min_cluster_size: 5
   min_samples: 3
   selection_epsilon: 0.0    # m
+  normal_scale: 0.03        # m per unit of outward normal in HDBSCAN's features (0: positions only)
   neighbours: 6
 
 plan:                       # functional eigengrasp planner, GraspIt's annealer batched (stages/plan.py)

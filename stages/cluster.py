@@ -1,8 +1,13 @@
 """The cluster stage: refining the approach heatmap with HDBSCAN (paper, section IV-C).
 
-Feature space: the 3-D positions (metres, object frame) of the reachable
-approach points; scores do not enter the clustering, they rank the clusters.
-HDBSCAN (``hdbscan`` package) runs with ``min_cluster_size`` and
+Feature space: the reachable approach points' positions (metres, object
+frame) joined with their outward normals times ``normal_scale`` (metres per
+unit of normal; 0: positions alone). A point's palm placement is its position
+and its normal (the palm's approach axis is -n), so two faces meeting at an
+edge ask for different palm orientations: with the default 0.03 m, normals 90
+degrees apart are as far apart as points 4.2 cm apart, 3.5 to 7 nearest-neighbour
+spacings of the shipped objects' 500 approach points (6-12 mm). Scores do not enter the clustering, they rank
+the clusters. HDBSCAN (``hdbscan`` package) runs with ``min_cluster_size`` and
 ``min_samples`` from the config; noise points (label -1) belong to no cluster.
 
 Selection of "the largest cluster with the highest score": the cluster with
@@ -39,6 +44,7 @@ class ClusterParams:
         min_cluster_size: HDBSCAN's smallest cluster, points.
         min_samples: HDBSCAN's neighbourhood size for core points.
         selection_epsilon: HDBSCAN's cluster_selection_epsilon, metres (0: off).
+        normal_scale: metres per unit of outward normal in the feature space (0: positions only).
         neighbours: approach points averaged per mesh vertex for the refined heatmap (the
             full one is the reach stage's own interpolation).
     """
@@ -46,6 +52,7 @@ class ClusterParams:
     min_cluster_size: int = 5
     min_samples: int = 3
     selection_epsilon: float = 0.0
+    normal_scale: float = 0.03
     neighbours: int = 6
 
     @classmethod
@@ -55,6 +62,7 @@ class ClusterParams:
             min_cluster_size=get_int(cfg, "min_cluster_size", "cluster", minimum=2),
             min_samples=get_int(cfg, "min_samples", "cluster", minimum=1),
             selection_epsilon=get_float(cfg, "selection_epsilon", "cluster", minimum=0.0, maximum=1.0),
+            normal_scale=get_float(cfg, "normal_scale", "cluster", minimum=0.0, maximum=1.0),
             neighbours=get_int(cfg, "neighbours", "cluster", minimum=1),
         )
         if p.min_samples > p.min_cluster_size:
@@ -84,16 +92,26 @@ def select_cluster(labels: np.ndarray, scores: np.ndarray) -> int:
     return best
 
 
-def cluster_points(points: np.ndarray, params: ClusterParams) -> np.ndarray:
-    """HDBSCAN labels (M,) of ``points`` (M, 3), metres."""
-    if len(points) < params.min_cluster_size:
-        return np.full(len(points), -1, dtype=np.int64)
+def cluster_features(points: np.ndarray, normals: np.ndarray, normal_scale: float) -> np.ndarray:
+    """Features (M, 3) or (M, 6) of approach points (M, 3) m with outward normals (M, 3): the positions, then
+    the unit normals times ``normal_scale`` m when it is positive."""
+    if normal_scale <= 0:
+        return np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-12)
+    return np.concatenate([np.asarray(points, dtype=np.float64), normal_scale * n], axis=1)
+
+
+def cluster_points(features: np.ndarray, params: ClusterParams) -> np.ndarray:
+    """HDBSCAN labels (M,) of ``features`` (M, d): positions in metres (:func:`cluster_features`)."""
+    if len(features) < params.min_cluster_size:
+        return np.full(len(features), -1, dtype=np.int64)
     model = hdbscan.HDBSCAN(
         min_cluster_size=params.min_cluster_size,
         min_samples=params.min_samples,
         cluster_selection_epsilon=params.selection_epsilon,
     )
-    return model.fit_predict(points).astype(np.int64)
+    return model.fit_predict(features).astype(np.int64)
 
 
 def run(params: ClusterParams, reach: ReachMap, samples: ApproachSamples, obj: ObjectModel) -> Heatmap:
@@ -104,7 +122,7 @@ def run(params: ClusterParams, reach: ReachMap, samples: ApproachSamples, obj: O
     idx = np.nonzero(reachable)[0]
     if idx.size == 0:
         raise StageInputError(f"the heatmap of {obj.name!r} has no reachable point: nothing to cluster")
-    sub = cluster_points(samples.points[idx], params)
+    sub = cluster_points(cluster_features(samples.points[idx], samples.normals[idx], params.normal_scale), params)
     clustered = bool((sub >= 0).any())
     if not clustered:
         sub = np.zeros(len(idx), dtype=np.int64)

@@ -51,3 +51,24 @@ def test_ties_go_to_the_larger_cluster_and_noise_is_never_selected() -> None:
 def test_too_few_points_are_not_clustered() -> None:
     pts = np.zeros((3, 3))
     assert np.all(cluster_points(pts, ClusterParams(min_cluster_size=5)) == -1)
+
+
+def test_normals_split_two_faces_that_meet_at_an_edge() -> None:
+    """An L of two perpendicular 3 x 6 cm faces, 100 random approach points each: one connected sheet by
+    position, two palm orientations. With the normals (default scale) each face is one cluster of its own."""
+    from stages.cluster import cluster_features
+
+    params = ClusterParams()
+    assert params.normal_scale > 0
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        a, b = rng.uniform([0, 0], [0.03, 0.06], size=(2, 100, 2))
+        bottom = np.stack([a[:, 0], a[:, 1], np.zeros(100)], axis=1)  # z = 0, normal +z
+        side = np.stack([np.zeros(100), b[:, 1], b[:, 0]], axis=1)  # x = 0, normal -x
+        points = np.concatenate([bottom, side])
+        normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (100, 1)), np.tile([-1.0, 0.0, 0.0], (100, 1))])
+        np.testing.assert_array_equal(cluster_features(points, normals, 0.0), points)
+        labels = cluster_points(cluster_features(points, normals, params.normal_scale), params)
+        face_labels = [set(labels[:100].tolist()) - {-1}, set(labels[100:].tolist()) - {-1}]
+        assert all(len(f) == 1 for f in face_labels) and face_labels[0] != face_labels[1]
+        assert (labels >= 0).mean() >= 0.9
