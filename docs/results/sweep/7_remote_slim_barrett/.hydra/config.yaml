@@ -43,6 +43,7 @@ cluster:
   min_cluster_size: 5
   min_samples: 3
   selection_epsilon: 0.0
+  normal_scale: 0.03
   neighbours: 6
 plan:
   steps: 490
