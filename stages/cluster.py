@@ -5,10 +5,11 @@ frame) joined with their outward normals times ``normal_scale`` (metres per
 unit of normal; 0: positions alone). A point's palm placement is its position
 and its normal (the palm's approach axis is -n), so two faces meeting at an
 edge ask for different palm orientations: with the default 0.03 m, normals 90
-degrees apart are as far apart as points 4.2 cm apart, 3.5 to 7 nearest-neighbour
-spacings of the shipped objects' 500 approach points (6-12 mm). Scores do not enter the clustering, they rank
-the clusters. HDBSCAN (``hdbscan`` package) runs with ``min_cluster_size`` and
-``min_samples`` from the config; noise points (label -1) belong to no cluster.
+degrees apart are as far apart as points 4.2 cm apart, 3.5 to 7 nearest-
+neighbour spacings of the shipped objects' 500 approach points (6-12 mm).
+Scores do not enter the clustering, they rank the clusters. HDBSCAN
+(``hdbscan`` package) runs with ``min_cluster_size`` and ``min_samples`` from
+the config; noise points (label -1) belong to no cluster.
 
 Selection of "the largest cluster with the highest score": the cluster with
 the largest *score mass*, the sum of its points' normalised scores (= size x
