@@ -12,7 +12,7 @@ used before). Prints medians over repeats and the speed-up ratios. The reference
 is Python (numpy per step, pinocchio's C++ kinematics): a compiled sequential
 solver would spend less per iteration, so the ratio is of this implementation.
 
-    python benchmarks/bench_reach.py [--repeats 3] [--subsample 1000]
+    python benchmarks/bench_reach.py [--repeats 5] [--subsample 1000]
 """
 
 from __future__ import annotations
@@ -199,42 +199,22 @@ def position_only_reference(
     """Seconds to solve ``targets`` (M, 3, palm frame) one at a time with pinocchio: the pad position alone,
     ``params.iterations`` plain damped least-squares steps (no pad normal, offsets, pruning or roll phase): the
     easier problem this benchmark timed before, printed for comparison."""
-    model = pin.buildModelFromMJCF(str(hand.meta.model_path))
-    data = model.createData()
-    idx_q = np.array([model.joints[model.getJointId(n)].idx_q for n in hand.joint_names])
-    body = hand.tree.body_names[chain.pad_body]
-    fid = model.getFrameId(body, pin.FrameType.BODY)
-    cols = [model.joints[model.getJointId(hand.joint_names[j])].idx_v for j in chain.joints]
-    C = chain.coupling.numpy()
-    off = chain.offset.numpy()
-    lo, hi = chain.lower.numpy(), chain.upper.numpy()
-    pad_point = chain.pad_point.numpy()
-    q_rest = chain.q_rest.numpy()
+    kinematics = SequentialIK(hand, chain, params)  # its pinocchio pad and Jacobian; the step here is plain DLS
+    lo, hi = kinematics.lo, kinematics.hi
     lam2 = params.damping**2
     t0 = time.perf_counter()
     for target, a in zip(targets, a0, strict=True):
         a = a.copy()
         for _ in range(params.iterations):
-            q = q_rest.copy()
-            q[chain.joints] = off + C @ a
-            qp = np.zeros(model.nq)
-            qp[idx_q] = q
-            pin.forwardKinematics(model, data, qp)
-            pin.updateFramePlacements(model, data)
-            J6 = pin.computeFrameJacobian(model, data, qp, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            M = data.oMf[fid]
-            pad = M.act(pad_point)
-            r = pad - M.translation
-            skew = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
-            J = (J6[:3] - skew @ J6[3:])[:, cols] @ C
-            step = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), target - pad)
-            a = np.clip(a + np.clip(step, -params.max_step, params.max_step), lo, hi)
+            pad, _, _, J, _ = kinematics.pad(a, 0.0)
+            step = J.T @ np.linalg.solve(J @ J.T + lam2 * kinematics.eye3, target - pad)
+            a = np.minimum(np.maximum(a + np.minimum(np.maximum(step, -params.max_step), params.max_step), lo), hi)
     return time.perf_counter() - t0
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--subsample", type=int, default=1000, help="sequential trials timed per case")
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results

@@ -235,7 +235,7 @@ class KinematicTree:
                     angle = q[..., j, None, None]
                     R = R @ (self._eye + torch.sin(angle) * self._K[j] + (1 - torch.cos(angle)) * self._K2[j])
                 else:
-                    # R @ Rot(sign e_k, angle): columns i and j turn in their plane, column k stays.
+                    # R @ Rot(sign e_k, angle): columns i and i2 turn in their plane, column k stays.
                     k, i, i2, sign = cols
                     angle = q[..., j, None]
                     c, s = torch.cos(angle), sign * torch.sin(angle)
