@@ -9,14 +9,17 @@ planner directly (no cache):
   ``--paper-attempts`` attempts batched (one chain each), and their consistency.
 
 Prints a Markdown table. The paper's planner needed up to 120 s per grasp (Table I setting).
+``--pairs all`` takes every shipped object with both hands; ``--jobs N`` measures N pairs at a
+time in separate processes (the planner runs on one thread in each; keep N at most the cores).
 
-    python benchmarks/bench_plan.py [--pairs spray:shadow aerosol:shadow] [--attempts 5] [--paper]
+    python benchmarks/bench_plan.py [--pairs spray:shadow aerosol:shadow | all] [--attempts 5] [--paper] [--jobs 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import resource
 import shlex
 import sys
@@ -24,7 +27,7 @@ import time
 
 import torch
 
-from pipeline.config import compose
+from pipeline.config import available_options, compose
 from pipeline.runner import run_pipeline
 from stages import plan
 from stages.errors import UserInputError
@@ -33,6 +36,7 @@ from stages.object_model import load_object
 from stages.reach import resolve_functional_finger
 
 PAIRS = ["spray:shadow", "aerosol:shadow", "drill:shadow", "remote:shadow", "spray_small:barrett", "ycb_spray:barrett"]
+HANDS = ("shadow", "barrett")
 
 
 def timed(params: plan.PlanParams, inputs: dict, seed: int) -> tuple[float, plan.Grasps]:
@@ -41,13 +45,55 @@ def timed(params: plan.PlanParams, inputs: dict, seed: int) -> tuple[float, plan
     return time.perf_counter() - t0, grasps
 
 
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What to measure per pair (the command line's options)."""
+
+    attempts: int
+    paper: bool
+    paper_attempts: int
+    store: str
+
+
+def all_pairs() -> list[str]:
+    """Every shipped object (not the ``custom`` template) with both hands."""
+    return [f"{o}:{h}" for o in available_options("object") if o != "custom" for h in HANDS]
+
+
+def measure(pair: str, settings: Settings) -> str:
+    """One Markdown row: the default setting alone and batched, and with ``settings.paper`` the paper's."""
+    obj_name, hand_name = pair.split(":")
+    cfg = compose([f"+object={obj_name}", f"+hand={hand_name}", "stages=[cluster]", f"store.path={settings.store}"])
+    try:
+        art = run_pipeline(cfg, show_progress=False, log=lambda line: None).artifacts
+    except UserInputError as exc:
+        return f"| {obj_name} | {hand_name} | - | - | - | - | not feasible: {str(exc)[:80]} |"
+    obj, hand = load_object(cfg["object"]), HandModel.load(cfg["hand"]["metadata"])
+    finger = resolve_functional_finger(hand, obj)
+    inputs = {"args": (art["sample"], art["reach"], art["cluster"], obj, hand, finger)}
+    base = plan.PlanParams.from_config(cfg["plan"])
+    t1, _ = timed(dataclasses.replace(base, attempts=1), inputs, seed=0)
+    tb, g = timed(dataclasses.replace(base, attempts=settings.attempts), inputs, seed=1)
+    paper_t = paper_c = "-"
+    if settings.paper:
+        paper = dataclasses.replace(base, steps=70000, chains=1, attempts=settings.paper_attempts)
+        tp, gp = timed(paper, inputs, seed=2)
+        paper_t = f"{tp / settings.paper_attempts:.1f}"
+        paper_c = f"{int(gp.attempt_success.sum())}/{settings.paper_attempts}"
+    return (
+        f"| {obj_name} | {hand_name} | {t1:.2f} | {tb / settings.attempts:.2f} | "
+        f"{int(g.attempt_success.sum())}/{settings.attempts} | {paper_t} | {paper_c} |"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", nargs="+", default=PAIRS, help="object:hand pairs")
+    parser.add_argument("--pairs", nargs="+", default=PAIRS, help="object:hand pairs, or all")
     parser.add_argument("--attempts", type=int, default=5)
     parser.add_argument("--paper", action="store_true", help="also run the paper's setting (minutes per pair)")
     parser.add_argument("--paper-attempts", type=int, default=5)
     parser.add_argument("--store", default="outputs/store")
+    parser.add_argument("--jobs", type=int, default=1, help="pairs measured at a time, one process each")
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     rows = [
@@ -55,33 +101,30 @@ def main() -> None:
         "| paper setting: s / attempt | paper consistency |",
         "|---|---|---|---|---|---|---|",
     ]
-    for pair in args.pairs:
-        obj_name, hand_name = pair.split(":")
-        cfg = compose([f"+object={obj_name}", f"+hand={hand_name}", "stages=[cluster]", f"store.path={args.store}"])
-        try:
-            art = run_pipeline(cfg, show_progress=False, log=lambda line: None).artifacts
-        except UserInputError as exc:
-            rows.append(f"| {obj_name} | {hand_name} | - | - | - | - | not feasible: {str(exc)[:80]} |")
-            continue
-        obj, hand = load_object(cfg["object"]), HandModel.load(cfg["hand"]["metadata"])
-        finger = resolve_functional_finger(hand, obj)
-        inputs = {"args": (art["sample"], art["reach"], art["cluster"], obj, hand, finger)}
-        base = plan.PlanParams.from_config(cfg["plan"])
-        t1, _ = timed(dataclasses.replace(base, attempts=1), inputs, seed=0)
-        tb, g = timed(dataclasses.replace(base, attempts=args.attempts), inputs, seed=1)
-        paper_t = paper_c = "-"
-        if args.paper:
-            paper = dataclasses.replace(base, steps=70000, chains=1, attempts=args.paper_attempts)
-            tp, gp = timed(paper, inputs, seed=2)
-            paper_t = f"{tp / args.paper_attempts:.1f}"
-            paper_c = f"{int(gp.attempt_success.sum())}/{args.paper_attempts}"
-        rows.append(
-            f"| {obj_name} | {hand_name} | {t1:.2f} | {tb / args.attempts:.2f} | "
-            f"{int(g.attempt_success.sum())}/{args.attempts} | {paper_t} | {paper_c} |"
-        )
-        print(rows[-1], flush=True)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"\ntorch {torch.__version__}, 1 thread inside the stage; peak RSS {peak:.0f} MiB\n")
+    if args.jobs < 1:
+        parser.error(f"--jobs {args.jobs}: expected at least 1")
+    pairs = all_pairs() if args.pairs == ["all"] else args.pairs
+    for pair in pairs:
+        obj_name, _, hand_name = pair.partition(":")
+        if obj_name not in available_options("object") or hand_name not in HANDS:
+            parser.error(f"--pairs {pair!r}: expected object:hand with an object of {available_options('object')} "
+                         f"and a hand of {list(HANDS)}, or all")
+    settings = Settings(args.attempts, args.paper, args.paper_attempts, args.store)
+    if args.jobs > 1:
+        # spawn: a fresh interpreter per worker, no forked torch or store state.
+        with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+            results = [pool.apply_async(measure, (pair, settings)) for pair in pairs]
+            for r in results:
+                rows.append(r.get())
+                print(rows[-1], flush=True)
+    else:
+        for pair in pairs:
+            rows.append(measure(pair, settings))
+            print(rows[-1], flush=True)
+    # The largest of this process and its workers (ru_maxrss is KiB on Linux).
+    peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024
+    print(f"\ntorch {torch.__version__}, 1 thread inside the stage, {args.jobs} job(s); peak RSS {peak:.0f} MiB per "
+          "process\n")
     print("\n".join(rows))
 
 
