@@ -104,11 +104,12 @@ def main() -> None:
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs}: expected at least 1")
     pairs = all_pairs() if args.pairs == ["all"] else args.pairs
+    objects = available_options("object")
     for pair in pairs:
         obj_name, _, hand_name = pair.partition(":")
-        if obj_name not in available_options("object") or hand_name not in HANDS:
-            parser.error(f"--pairs {pair!r}: expected object:hand with an object of {available_options('object')} "
-                         f"and a hand of {list(HANDS)}, or all")
+        if obj_name not in objects or hand_name not in HANDS:
+            parser.error(f"--pairs {pair!r}: expected object:hand with an object of {objects} and a hand of "
+                         f"{list(HANDS)}, or all")
     settings = Settings(args.attempts, args.paper, args.paper_attempts, args.store)
     if args.jobs > 1:
         # spawn: a fresh interpreter per worker, no forked torch or store state.
