@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages.cluster import ClusterParams, cluster_points, select_cluster
+from stages.cluster import ClusterParams, cluster_features, cluster_points, select_cluster
 
 
 def blobs(specs: list[tuple[tuple[float, float, float], int, float]], seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -56,8 +56,6 @@ def test_too_few_points_are_not_clustered() -> None:
 def test_normals_split_two_faces_that_meet_at_an_edge() -> None:
     """An L of two perpendicular 3 x 6 cm faces, 100 random approach points each: one connected sheet by
     position, two palm orientations. With the normals (default scale) each face is one cluster of its own."""
-    from stages.cluster import cluster_features
-
     params = ClusterParams()
     assert params.normal_scale > 0
     for seed in range(5):
