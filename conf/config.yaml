@@ -87,6 +87,10 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
   retry_spread: 0.3         # rad, half-width of those perturbations
   retry_shift: 0.004        # m: half the retries also move the palm up to this far per axis (and turn it up to 10x
                             # as many rad), re-solving the functional finger (0: off)
+  palm_first_retries: 16    # functional grasps still without holding closure: re-grasp palm first (holding fingers
+                            # open, palm moved onto the object, functional finger re-solved) from this many palm poses
+  palm_first_distance: 0.04 # m the palm may move along its approach axis until it touches
+  palm_first_shift: 0.008   # m: all but the first of those poses move the palm up to this far per axis (10x in rad)
 
 simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py, sim_scene.py); s, m, N, rad
   timestep: 0.002

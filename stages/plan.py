@@ -107,7 +107,14 @@ from stages.kinematics import BodyPoses
 from stages.object_geometry import SDFGrid
 from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
-from stages.reach import FingerChain, ReachParams, palm_placements, penetration_depth, solve_pad_ik
+from stages.reach import (
+    FingerChain,
+    ReachParams,
+    palm_placements,
+    penetration_depth,
+    roll_about_approach,
+    solve_pad_ik,
+)
 
 #: GraspIt's axis-angle position space: (min, max, jump), metres and radians, and circularity.
 TRANSLATION_SPACE = ((-0.25, 0.25, 0.15), (-0.25, 0.25, 0.15), (-0.25, 0.35, 0.15))
@@ -175,6 +182,11 @@ class PlanParams:
         retry_shift: half of the retries also move the palm by up to this far along each palm axis
             (metres) and turn it by up to ten times as many radians about each, the functional finger
             re-solved onto the part (0: the palm stays).
+        palm_first_retries: functional grasps still without holding force closure after those retries are
+            re-grasped palm first from this many palm poses (0: off); see :func:`retry_palm_first`.
+        palm_first_distance: how far the palm may move along its approach axis until it touches, metres.
+        palm_first_shift: all but the first palm-first retry start from the palm moved by up to this far
+            along each palm axis (metres) and turned by up to ten times as many radians about each.
     """
 
     steps: int = 490
@@ -210,6 +222,9 @@ class PlanParams:
     holding_retries: int = 16
     retry_spread: float = 0.3
     retry_shift: float = 0.004
+    palm_first_retries: int = 16
+    palm_first_distance: float = 0.04
+    palm_first_shift: float = 0.008
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> PlanParams:
@@ -267,6 +282,9 @@ class PlanParams:
             holding_retries=get_int(cfg, "holding_retries", p, minimum=0),
             retry_spread=get_float(cfg, "retry_spread", p, minimum=0.0, maximum=math.pi),
             retry_shift=get_float(cfg, "retry_shift", p, minimum=0.0, maximum=0.05),
+            palm_first_retries=get_int(cfg, "palm_first_retries", p, minimum=0),
+            palm_first_distance=get_float(cfg, "palm_first_distance", p, minimum=0.0, maximum=0.1),
+            palm_first_shift=get_float(cfg, "palm_first_shift", p, minimum=0.0, maximum=0.05),
         )
         return params
 
@@ -809,6 +827,9 @@ def finish(
     if params.holding_retries > 0:
         done = retry_holding(hand, energy, finger, T_object_palm, q, done, params, direction, object_center,
                              object_radius, friction, generator, groups, functional_point)
+    if params.palm_first_retries > 0:
+        done = retry_palm_first(hand, energy, finger, done, params, direction, functional_point, object_center,
+                                object_radius, friction, generator, groups)
     return done
 
 
@@ -932,12 +953,7 @@ def retry_holding(
     ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
     grasp are not retried: the attempt's result is a functional grasp either way.
     """
-    usable = done.usable(params)
-    retry = usable & (done.epsilon_holding <= 0)
-    if groups is not None:
-        solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
-        retry &= ~np.isin(groups, solved)
-    todo = np.nonzero(retry)[0]
+    todo = retry_targets(done, params, groups)
     dofs = holding_dofs(hand, finger)
     if len(todo) == 0 or not dofs:
         return done
@@ -964,15 +980,7 @@ def retry_holding(
         # The second half of the variants also moves the palm by up to retry_shift along each palm axis and
         # turns it by up to 10 * retry_shift rad about each; the functional finger is re-solved onto the part.
         half = torch.arange(len(rows), device=hand.device) % V >= V // 2
-        shift = (2.0 * torch.rand(len(rows), 6, generator=generator, dtype=hand.dtype) - 1.0).to(hand.device)
-        shift = shift * torch.tensor([params.retry_shift] * 3 + [10.0 * params.retry_shift] * 3, dtype=hand.dtype,
-                                     device=hand.device) * half.unsqueeze(-1).to(hand.dtype)
-        J = torch.eye(4, dtype=hand.dtype, device=hand.device).repeat(len(rows), 1, 1)
-        J[:, :3, :3] = torch.linalg.matrix_exp(torch.cross(
-            shift[:, 3:].unsqueeze(-2).expand(-1, 3, -1), torch.eye(3, dtype=hand.dtype, device=hand.device)
-            .expand(len(rows), -1, -1), dim=-1).transpose(-1, -2))
-        J[:, :3, 3] = shift[:, :3]
-        T_var = T_var @ J
+        T_var = shift_palm(T_var, params.retry_shift, half, generator)
         q_var = refine_functional_finger(hand, energy, finger, q_var, T_var, functional_point, direction, params)
     var = close_and_measure(hand, energy, finger, T_var, q_var, params, direction, object_center,
                             object_radius, friction, holding_only=True)
@@ -985,14 +993,159 @@ def retry_holding(
     pick = torch.as_tensor(won * V + best[won], device=hand.device)
     var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
                             object_center, object_radius, friction)
+    return replace_rows(done, todo[won], var)
+
+
+def retry_targets(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
+    """Rows (indices) of ``done`` to retry: functional but for holding closure, in no solved group."""
+    usable = done.usable(params)
+    retry = usable & (done.epsilon_holding <= 0)
+    if groups is not None:
+        solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
+        retry &= ~np.isin(groups, solved)
+    return np.nonzero(retry)[0]
+
+
+def replace_rows(done: Finished, rows: np.ndarray, var: Finished) -> Finished:
+    """``done`` with its grasps ``rows`` (R,) replaced by the R grasps of ``var``."""
     arrays = {f.name: getattr(done, f.name).copy() for f in dataclasses.fields(Finished) if f.name != "terms"}
     terms = {name: value.copy() for name, value in done.terms.items()}
-    for j, g in enumerate(todo[won]):
+    for j, g in enumerate(rows):
         for name in arrays:
             arrays[name][g] = getattr(var, name)[j]
         for name in terms:
             terms[name][g] = var.terms[name][j]
     return Finished(terms=terms, **arrays)
+
+
+def shift_palm(
+    T_object_palm: torch.Tensor, shift: float, mask: torch.Tensor, generator: torch.Generator
+) -> torch.Tensor:
+    """Palm poses (B, 4, 4) moved by uniform offsets of up to ``shift`` m along each palm axis and turned by up
+    to ``10 * shift`` rad about each, where ``mask`` (B,) is set (the others keep their pose)."""
+    B, dt, dev = T_object_palm.shape[0], T_object_palm.dtype, T_object_palm.device
+    u = (2.0 * torch.rand(B, 6, generator=generator, dtype=dt) - 1.0).to(dev)
+    u = u * torch.tensor([shift] * 3 + [10.0 * shift] * 3, dtype=dt, device=dev) * mask.unsqueeze(-1).to(dt)
+    J = torch.eye(4, dtype=dt, device=dev).repeat(B, 1, 1)
+    J[:, :3, :3] = torch.linalg.matrix_exp(torch.cross(
+        u[:, 3:].unsqueeze(-2).expand(-1, 3, -1), torch.eye(3, dtype=dt, device=dev).expand(B, -1, -1), dim=-1
+    ).transpose(-1, -2))
+    J[:, :3, 3] = u[:, :3]
+    return T_object_palm @ J
+
+
+def palm_first(
+    hand: HandModel,
+    energy: GraspEnergy,
+    finger: str,
+    T_object_palm: torch.Tensor,
+    q: torch.Tensor,
+    params: PlanParams,
+    functional_point: np.ndarray,
+    direction: np.ndarray,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Palm poses (B, 4, 4), joints (B, n_joints) and which succeeded (B,): the grasps re-placed palm first.
+
+    The other fingers' closing DOF open to their limits; the hand moves along the palm's approach
+    axis in steps of ``APPROACH_STEP``, up to ``params.palm_first_distance``, until a palm sphere is
+    within ``touch`` of the surface, no sphere of the palm or the opened fingers penetrating deeper
+    than ``penetration_tolerance`` on the way (the functional finger is left out: it is placed
+    next). Then the functional finger is re-solved onto the functional point facing t by the
+    reach stage's pad IK, the palm's roll about its approach axis free (the palm turns about its
+    own contact point, so it keeps touching). A grasp succeeds when its palm touched and the pad
+    meets the functional tolerances with the palm and functional finger within
+    ``penetration_tolerance``; the other fingers are left open, to be closed by the caller.
+    """
+    B = q.shape[0]
+    a = hand.dofs_from_joints(q)
+    for name, closing in closing_dofs(hand).items():
+        if name != finger:
+            for c in closing:
+                a[:, c.dof] = hand.a_lower[c.dof] if c.direction > 0 else hand.a_upper[c.dof]
+    q_open = hand.clamp_joints(hand.joints_from_dofs(a))
+    own = torch.as_tensor(hand.finger_joints[finger], device=hand.device)
+    q_open[:, own] = q[:, own]
+    n = max(1, round(params.palm_first_distance / APPROACH_STEP))
+    s = APPROACH_STEP * torch.arange(n + 1, dtype=hand.dtype, device=hand.device)
+    axis = (T_object_palm[:, :3, :3] @ hand.palm_approach).unsqueeze(1)  # (B, 1, 3), object frame
+    T = T_object_palm.unsqueeze(1).repeat(1, n + 1, 1, 1)
+    T[..., :3, 3] = T[..., :3, 3] + s.view(1, -1, 1) * axis
+    d, _ = energy.sdf(hand.spheres(q_open.unsqueeze(1).expand(-1, n + 1, -1), T))
+    gap = d - hand.sphere_radius  # (B, K, S)
+    others = torch.where(energy.holding_spheres, gap, torch.inf).amin(dim=-1)
+    palm_gap = torch.where(hand.sphere_body == hand.palm_body, gap, torch.inf).amin(dim=-1)
+    safe = torch.cumprod((others >= -params.penetration_tolerance).to(torch.int64), dim=1).bool()
+    touching = (palm_gap <= params.touch) & safe
+    k = torch.argmax(touching.to(torch.int8), dim=1)
+    T_new = T[torch.arange(B, device=hand.device), k]
+    chain = FingerChain(hand, finger)
+    t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
+    f = torch.as_tensor(functional_point, dtype=hand.dtype, device=hand.device)
+    R, p = T_new[:, :3, :3], T_new[:, :3, 3]
+    target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
+    a_open = hand.dofs_from_joints(q_open)
+    res = solve_pad_ik(chain, target, t @ R, a_open[:, chain.dofs], ReachParams(), refine_roll=True)
+    T_new = T_new @ roll_about_approach(chain, res.roll)
+    a_open[:, chain.dofs] = res.dofs
+    q_new = hand.clamp_joints(hand.joints_from_dofs(a_open))
+    dist, angle = functional_metrics(hand, energy, finger, q_new, T_new, t)
+    free = penetration_depth(chain, res.dofs, T_new, energy.sdf) <= params.penetration_tolerance
+    ok = touching.any(dim=1) & (dist <= params.functional_distance)
+    ok &= (angle <= math.radians(params.functional_angle_deg)) & free
+    return T_new, q_new, ok
+
+
+def retry_palm_first(
+    hand: HandModel,
+    energy: GraspEnergy,
+    finger: str,
+    done: Finished,
+    params: PlanParams,
+    direction: np.ndarray,
+    functional_point: np.ndarray,
+    object_center: np.ndarray,
+    object_radius: float,
+    friction: float,
+    generator: torch.Generator,
+    groups: np.ndarray | None = None,
+) -> Finished:
+    """Re-grasp palm first the functional grasps whose holding contacts still lack force closure.
+
+    The common failure this targets (measured on the Barrett): the fingertips touch and the palm
+    hangs 1-3 cm off the object, so the holding contacts are two fingertips, which cannot close.
+    For each such grasp (chosen as in :func:`retry_holding`), ``palm_first_retries`` variants
+    start from its palm pose, all but the first moved by :func:`shift_palm` (``palm_first_shift``);
+    each is re-placed by :func:`palm_first` (the palm onto the object, the functional finger
+    re-solved onto the part) and its other fingers close (:func:`close_and_measure`). The variant
+    with the largest positive holding epsilon that is functional with penetration within
+    ``max_penetration`` replaces the grasp; grasps no variant closes stay as they are.
+    """
+    todo = retry_targets(done, params, groups)
+    V = params.palm_first_retries
+    if len(todo) == 0 or V == 0:
+        return done
+    rows = torch.as_tensor(todo, device=hand.device).repeat_interleave(V)
+    T0 = torch.as_tensor(done.T_object_palm, dtype=hand.dtype, device=hand.device)[rows]
+    moved = torch.arange(len(rows), device=hand.device) % V > 0
+    T0 = shift_palm(T0, params.palm_first_shift, moved, generator)
+    q0 = torch.as_tensor(done.joints, dtype=hand.dtype, device=hand.device)[rows]
+    T_var, q_var, ok = palm_first(hand, energy, finger, T0, q0, params, functional_point, direction)
+    ok_rows = torch.nonzero(ok).flatten()
+    if len(ok_rows) == 0:
+        return done
+    var = close_and_measure(hand, energy, finger, T_var[ok_rows], q_var[ok_rows], params, direction,
+                            object_center, object_radius, friction, holding_only=True)
+    score = np.zeros(len(rows))
+    score[ok_rows.cpu().numpy()] = np.where(var.usable(params), var.epsilon_holding, 0.0)
+    score = score.reshape(-1, V)
+    best = score.argmax(axis=1)
+    won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
+    if len(won) == 0:
+        return done
+    pick = torch.as_tensor(won * V + best[won], device=hand.device)
+    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
+                            object_center, object_radius, friction)
+    return replace_rows(done, todo[won], var)
 
 
 # --- the stage ------------------------------------------------------------------------------------

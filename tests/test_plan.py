@@ -378,9 +378,7 @@ def test_holding_retries_only_turn_failures_into_verified_closure(
     finger, with it a moved palm stays within the shift and its grasp functional; and what they replace has
     force closure by an independent recomputation (contacts from the stored joints and palm, wrench hull by
     scipy's LP: no direction u with w . u <= 0 for every wrench)."""
-    from scipy.optimize import linprog
 
-    from stages.grasp_quality import contact_wrenches
 
     c = box_case
     hand, samples, obj = c["hand"], c["samples"], c["obj"]
@@ -399,7 +397,8 @@ def test_holding_retries_only_turn_failures_into_verified_closure(
         return plan.finish(hand, energy, "ff", T, q_open, params, obj.functional_point, obj.function_direction,
                            center, radius, 0.6, generator=torch.Generator().manual_seed(0))
 
-    params = dataclasses.replace(SMALL, retry_shift=shift)
+    # The palm-first retries are off here: they have their own test.
+    params = dataclasses.replace(SMALL, retry_shift=shift, palm_first_retries=0)
     plain, retried = finish(dataclasses.replace(params, holding_retries=0)), finish(params)
     own = hand.finger_joints["ff"]
     moved = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2))
@@ -422,21 +421,96 @@ def test_holding_retries_only_turn_failures_into_verified_closure(
         plain.functional_angle <= math.radians(SMALL.functional_angle_deg))
     assert not np.any(changed & ~functional)
     grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
-    holding_spheres = ~hand.tree.moves[:, own].any(dim=1)[hand.sphere_body]
     for i in np.nonzero(changed)[0]:
         assert retried.epsilon_holding[i] > 0 and retried.terms["penetration"][i] <= SMALL.max_penetration
-        centers = hand.spheres(torch.as_tensor(retried.joints[i]), torch.as_tensor(retried.T_object_palm[i]))
-        d, grad = grid(centers)
-        gap = d - hand.sphere_radius
-        near = ((gap <= SMALL.contact_distance) & holding_spheres).numpy()
-        outward = torch.nn.functional.normalize(grad, dim=-1)
-        points = (centers - d.unsqueeze(-1) * outward).numpy()[near]
-        W = contact_wrenches(points, -outward.numpy()[near], 0.6, center, radius, SMALL.cone_edges)
-        for k in range(12):
-            u = np.zeros(6)
-            u[k // 2] = 1.0 if k % 2 == 0 else -1.0
-            res = linprog(-u, A_ub=W, b_ub=np.zeros(len(W)), bounds=[(-1, 1)] * 6, method="highs")
-            assert -res.fun < 1e-7, "a direction no holding wrench opposes: no force closure"
+        assert_holding_closure(hand, "ff", grid, retried.joints[i], retried.T_object_palm[i], 0.6, center, radius)
+
+
+def assert_holding_closure(
+    hand: HandModel, finger: str, grid: SDFGrid, q: np.ndarray, T_object_palm: np.ndarray, friction: float,
+    center: np.ndarray, radius: float,
+) -> None:
+    """Force closure of the contacts of every link but ``finger``'s, recomputed from the joints and palm pose: the
+    spheres within ``contact_distance`` of the surface, wrench hull by scipy's LP (no direction u with
+    w . u <= 0 for every wrench)."""
+    from scipy.optimize import linprog
+
+    from stages.grasp_quality import contact_wrenches
+
+    holding = ~hand.tree.moves[:, hand.finger_joints[finger]].any(dim=1)[hand.sphere_body]
+    centers = hand.spheres(torch.as_tensor(q), torch.as_tensor(T_object_palm))
+    d, grad = grid(centers)
+    near = (((d - hand.sphere_radius) <= SMALL.contact_distance) & holding).numpy()
+    outward = torch.nn.functional.normalize(grad, dim=-1)
+    points = (centers - d.unsqueeze(-1) * outward).numpy()[near]
+    W = contact_wrenches(points, -outward.numpy()[near], friction, center, radius, SMALL.cone_edges)
+    for k in range(12):
+        u = np.zeros(6)
+        u[k // 2] = 1.0 if k % 2 == 0 else -1.0
+        res = linprog(-u, A_ub=W, b_ub=np.zeros(len(W)), bounds=[(-1, 1)] * 6, method="highs")
+        assert -res.fun < 1e-7, "a direction no holding wrench opposes: no force closure"
+
+
+@pytest.fixture(scope="module")
+def barrett_remote() -> dict[str, Any]:
+    """The slim remote with the Barrett (thumb-role finger f1 on the button): the default stages, 32 reach trials,
+    and two planned attempts without the palm-first retries."""
+    cfg = compose(["+object=remote_slim", "+hand=barrett"])
+    obj, hand = load_object(cfg["object"]), hand_of("barrett")
+    samples = sample.run(sample.SampleParams.from_config(cfg["sample"]), obj, seed=0)
+    finger = reach.resolve_functional_finger(hand, obj)
+    reach_map = reach.run(reach.ReachParams(trials=32), samples, obj, hand, finger, seed=0)
+    heatmap = cluster.run(cluster.ClusterParams.from_config(cfg["cluster"]), reach_map, samples, obj)
+    params = plan.PlanParams.from_config(cfg["plan"])
+    grasps = plan.run(dataclasses.replace(params, attempts=2, palm_first_retries=0), samples, reach_map, heatmap,
+                      obj, hand, finger, seed=0)
+    scores = plan.check_inputs(samples, reach_map, heatmap, obj, hand, finger, params.omega)
+    energy = plan.GraspEnergy(hand, samples, scores, finger, params.energy_weights(hand),
+                              PalmEnergyParams(params.omega, params.max_energy, params.palm_score_gain), True)
+    return {"obj": obj, "hand": hand, "samples": samples, "finger": finger, "grasps": grasps, "energy": energy,
+            "params": params}
+
+
+def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barrett_remote: dict[str, Any]) -> None:
+    """The Barrett's usual miss, fingertips on the remote with the palm off it, re-grasped palm first: the palm
+    touches the remote (trimesh's distance to the mesh, not the planner's grid), the pad is on the button
+    facing t (plain pad geometry), nothing penetrates beyond the limit (trimesh), and the holding contacts
+    have force closure by an independent recomputation; grasps that needed no retry are untouched."""
+    c = barrett_remote
+    hand, obj, finger, g, params = c["hand"], c["obj"], c["finger"], c["grasps"], c["params"]
+    center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
+    radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
+
+    def finish(p: plan.PlanParams) -> plan.Finished:
+        return plan.finish(hand, c["energy"], finger, torch.as_tensor(g.T_object_palm), torch.as_tensor(g.joints),
+                           p, obj.functional_point, obj.function_direction, center, radius, obj.friction,
+                           generator=torch.Generator().manual_seed(0))
+
+    plain = finish(dataclasses.replace(params, holding_retries=0, palm_first_retries=0))
+    retried = finish(dataclasses.replace(params, holding_retries=0))
+    changed = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
+        retried.joints != plain.joints, axis=1)
+    print(f"palm first: {int(changed.sum())} of {len(changed)} grasps re-grasped; holding closure "
+          f"{int((plain.epsilon_holding > 0).sum())} -> {int((retried.epsilon_holding > 0).sum())}")
+    assert changed.any(), "no grasp re-grasped palm first"
+    assert not np.any(changed & ~(plain.usable(params) & (plain.epsilon_holding <= 0)))
+    samples = c["samples"]
+    grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
+    palm = (hand.sphere_body == hand.palm_body).numpy()
+    f = hand.finger_index(finger)
+    t = np.asarray(obj.function_direction)
+    part = obj.mesh.submesh([obj.functional_faces], append=True)
+    for i in np.nonzero(changed)[0]:
+        q, T = torch.as_tensor(retried.joints[i]), torch.as_tensor(retried.T_object_palm[i])
+        gap = -trimesh.proximity.signed_distance(obj.mesh, hand.spheres(q, T).numpy()) - hand.sphere_radius.numpy()
+        assert gap[palm].min() <= params.contact_distance, f"grasp {i}: palm {1000 * gap[palm].min():.1f} mm off"
+        assert gap.min() >= -params.max_penetration - 0.0005
+        assert float(hand.pads(q, T).normal[f].numpy() @ t) > math.cos(math.radians(params.functional_angle_deg))
+        along_pad = plan.pad_segment(hand, finger, q.unsqueeze(0), T.unsqueeze(0))[0].numpy()
+        _, to_part, _ = trimesh.proximity.closest_point(part, along_pad)
+        assert to_part.min() <= params.functional_distance + 0.0005, f"grasp {i}: pad {1000 * to_part.min():.1f} mm off"
+        assert_holding_closure(hand, finger, grid, retried.joints[i], retried.T_object_palm[i], obj.friction,
+                               center, radius)
 
 
 def test_grasp_energies_are_recomputed_from_the_stored_state(planned: Grasps, box_case: dict[str, Any]) -> None:
