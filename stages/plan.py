@@ -40,7 +40,11 @@ stopping when a link it moves touches, as in GraspIt). A
 finished grasp that is functional but whose holding contacts lack force closure is then re-closed
 from ``holding_retries`` perturbed holding postures (the DOF that do not drive the functional
 finger, each moved by up to ``retry_spread`` rad; :func:`retry_holding`), unless its attempt already
-has a functional grasp; the variant with the largest holding epsilon replaces it. This goes beyond
+has a functional grasp; the variant with the largest holding epsilon replaces it. Grasps still without
+closure are then re-grasped palm first from ``palm_first_retries`` palm poses (:func:`retry_palm_first`):
+the holding fingers open, the palm moves along its approach axis onto the object, the functional
+finger is re-solved onto the part with the palm's roll free, and the holding fingers close again (the
+Barrett's usual miss is its fingertips touching with the palm a centimetre or more off). This goes beyond
 GraspIt, whose auto-grasp closes once from the annealed posture: the annealer's contact energy
 rewards contacts on the surface, not their opposition, so a low-energy posture can miss closure by
 a few degrees of one finger (measured on the spray and drill: holding epsilon 0 with palm, middle,
@@ -132,6 +136,8 @@ SELF_STRIDE = 2
 CONTACT_CELL = 0.015
 #: Step of the approach to contact, metres.
 APPROACH_STEP = 0.0005
+#: Conservative-advancement steps of the palm-first approach (each closes a tilted gap by a constant fraction).
+PALM_FIRST_ITERATIONS = 40
 DEBUG = False
 
 
@@ -1047,10 +1053,11 @@ def palm_first(
     """Palm poses (B, 4, 4), joints (B, n_joints) and which succeeded (B,): the grasps re-placed palm first.
 
     The other fingers' closing DOF open to their limits; the hand moves along the palm's approach
-    axis in steps of ``APPROACH_STEP``, up to ``params.palm_first_distance``, until a palm sphere is
-    within ``touch`` of the surface, no sphere of the palm or the opened fingers penetrating deeper
-    than ``penetration_tolerance`` on the way (the functional finger is left out: it is placed
-    next). Then the functional finger is re-solved onto the functional point facing t by the
+    axis, up to ``params.palm_first_distance``, until a palm sphere is within ``touch`` of the surface,
+    no sphere of the opened fingers penetrating deeper than ``penetration_tolerance`` on the way (the
+    functional finger is left out: it is placed next), by conservative advancement (each step as long
+    as the palm's gap, or as keeps the other spheres within the tolerance, at most
+    ``PALM_FIRST_ITERATIONS`` steps). Then the functional finger is re-solved onto the functional point facing t by the
     reach stage's pad IK, the palm's roll about its approach axis free (the palm turns about its
     own contact point, so it keeps touching). A grasp succeeds when its palm touched and the pad
     meets the functional tolerances with the palm and functional finger within
@@ -1065,19 +1072,29 @@ def palm_first(
     q_open = hand.clamp_joints(hand.joints_from_dofs(a))
     own = torch.as_tensor(hand.finger_joints[finger], device=hand.device)
     q_open[:, own] = q[:, own]
-    n = max(1, round(params.palm_first_distance / APPROACH_STEP))
-    s = APPROACH_STEP * torch.arange(n + 1, dtype=hand.dtype, device=hand.device)
-    axis = (T_object_palm[:, :3, :3] @ hand.palm_approach).unsqueeze(1)  # (B, 1, 3), object frame
-    T = T_object_palm.unsqueeze(1).repeat(1, n + 1, 1, 1)
-    T[..., :3, 3] = T[..., :3, 3] + s.view(1, -1, 1) * axis
-    d, _ = energy.sdf(hand.spheres(q_open.unsqueeze(1).expand(-1, n + 1, -1), T))
-    gap = d - hand.sphere_radius  # (B, K, S)
-    others = torch.where(energy.holding_spheres, gap, torch.inf).amin(dim=-1)
-    palm_gap = torch.where(hand.sphere_body == hand.palm_body, gap, torch.inf).amin(dim=-1)
-    safe = torch.cumprod((others >= -params.penetration_tolerance).to(torch.int64), dim=1).bool()
-    touching = (palm_gap <= params.touch) & safe
-    k = torch.argmax(touching.to(torch.int8), dim=1)
-    T_new = T[torch.arange(B, device=hand.device), k]
+    # Conservative advancement: a move by s along the axis changes no sphere's distance by more than s, so
+    # each step takes the palm's gap, or what keeps the other spheres within the tolerance if less.
+    axis = T_object_palm[:, :3, :3] @ hand.palm_approach  # (B, 3), object frame
+    centers = hand.spheres(q_open, T_object_palm)  # (B, S, 3)
+    palm = hand.sphere_body == hand.palm_body
+    holding = energy.holding_spheres & ~palm
+    s = torch.zeros(B, dtype=hand.dtype, device=hand.device)
+    touching = torch.zeros(B, dtype=torch.bool, device=hand.device)
+    moving = torch.ones(B, dtype=torch.bool, device=hand.device)
+    for _ in range(PALM_FIRST_ITERATIONS):
+        d, _ = energy.sdf(centers + (s.unsqueeze(-1) * axis).unsqueeze(1))
+        gap = d - hand.sphere_radius  # (B, S)
+        palm_gap = torch.where(palm, gap, torch.inf).amin(dim=-1)
+        others = torch.where(holding, gap, torch.inf).amin(dim=-1)
+        touching = (palm_gap <= params.touch) & (others >= -params.penetration_tolerance)
+        step = torch.minimum(palm_gap, others + params.penetration_tolerance).clamp_min(0.0)
+        step = torch.minimum(step, params.palm_first_distance - s)
+        moving = ~touching & (step > 1e-6) & (palm_gap >= -params.penetration_tolerance)
+        if not bool(moving.any()):
+            break
+        s = torch.where(moving, s + step, s)
+    T_new = T_object_palm.clone()
+    T_new[:, :3, 3] = T_new[:, :3, 3] + s.unsqueeze(-1) * axis
     chain = FingerChain(hand, finger)
     t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
     f = torch.as_tensor(functional_point, dtype=hand.dtype, device=hand.device)
@@ -1090,7 +1107,7 @@ def palm_first(
     q_new = hand.clamp_joints(hand.joints_from_dofs(a_open))
     dist, angle = functional_metrics(hand, energy, finger, q_new, T_new, t)
     free = penetration_depth(chain, res.dofs, T_new, energy.sdf) <= params.penetration_tolerance
-    ok = touching.any(dim=1) & (dist <= params.functional_distance)
+    ok = touching & (dist <= params.functional_distance)
     ok &= (angle <= math.radians(params.functional_angle_deg)) & free
     return T_new, q_new, ok
 
