@@ -823,7 +823,9 @@ def finish(
     close (:func:`stages.autograsp.close_fingers`); with ``params.holding_retries`` grasps that are
     functional without holding force closure are retried (:func:`retry_holding`, ``generator``
     draws the perturbations; ``groups`` (B,), the attempt of each grasp, spares attempts that
-    already have a functional grasp; None: every grasp is its own group).
+    already have a functional grasp; None: every grasp is its own group), and with
+    ``params.palm_first_retries`` those still without closure are re-grasped palm first
+    (:func:`retry_palm_first`).
     """
     T_object_palm = approach_to_contact(hand, energy, q, T_object_palm, params)
     if params.refine_functional:
