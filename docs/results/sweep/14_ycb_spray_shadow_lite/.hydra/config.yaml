@@ -79,6 +79,9 @@ plan:
   holding_retries: 16
   retry_spread: 0.3
   retry_shift: 0.004
+  palm_first_retries: 16
+  palm_first_distance: 0.04
+  palm_first_shift: 0.008
 simulate:
   timestep: 0.002
   approach_time: 0.15
