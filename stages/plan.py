@@ -992,16 +992,9 @@ def retry_holding(
         q_var = refine_functional_finger(hand, energy, finger, q_var, T_var, functional_point, direction, params)
     var = close_and_measure(hand, energy, finger, T_var, q_var, params, direction, object_center,
                             object_radius, friction, holding_only=True)
-    score = np.where(var.usable(params), var.epsilon_holding, 0.0).reshape(-1, V)
-    best = score.argmax(axis=1)
-    # The chosen variants closed again with every metric (closing is deterministic: the same grasp).
-    won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
-    if len(won) == 0:
-        return done
-    pick = torch.as_tensor(won * V + best[won], device=hand.device)
-    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
-                            object_center, object_radius, friction)
-    return replace_rows(done, todo[won], var)
+    score = np.where(var.usable(params), var.epsilon_holding, 0.0)
+    return keep_best_variants(hand, energy, finger, done, todo, T_var, q_var, score, params, direction,
+                              object_center, object_radius, friction)
 
 
 def retry_targets(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
@@ -1012,6 +1005,39 @@ def retry_targets(done: Finished, params: PlanParams, groups: np.ndarray | None)
         solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
         retry &= ~np.isin(groups, solved)
     return np.nonzero(retry)[0]
+
+
+def keep_best_variants(
+    hand: HandModel,
+    energy: GraspEnergy,
+    finger: str,
+    done: Finished,
+    todo: np.ndarray,
+    T_var: torch.Tensor,
+    q_var: torch.Tensor,
+    score: np.ndarray,
+    params: PlanParams,
+    direction: np.ndarray,
+    object_center: np.ndarray,
+    object_radius: float,
+    friction: float,
+) -> Finished:
+    """``done`` with each grasp ``todo[i]`` replaced by its best-scoring variant, where that scores above 0.
+
+    The variants are V consecutive rows per grasp of ``T_var`` (len(todo) * V, 4, 4), ``q_var`` and
+    ``score`` (their holding epsilon where usable, else 0). The chosen ones are closed again with every
+    metric (closing is deterministic: the same grasp).
+    """
+    score = score.reshape(len(todo), -1)
+    V = score.shape[1]
+    best = score.argmax(axis=1)
+    won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
+    if len(won) == 0:
+        return done
+    pick = torch.as_tensor(won * V + best[won], device=hand.device)
+    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
+                            object_center, object_radius, friction)
+    return replace_rows(done, todo[won], var)
 
 
 def replace_rows(done: Finished, rows: np.ndarray, var: Finished) -> Finished:
@@ -1156,15 +1182,8 @@ def retry_palm_first(
                             object_center, object_radius, friction, holding_only=True)
     score = np.zeros(len(rows))
     score[ok_rows.cpu().numpy()] = np.where(var.usable(params), var.epsilon_holding, 0.0)
-    score = score.reshape(-1, V)
-    best = score.argmax(axis=1)
-    won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
-    if len(won) == 0:
-        return done
-    pick = torch.as_tensor(won * V + best[won], device=hand.device)
-    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
-                            object_center, object_radius, friction)
-    return replace_rows(done, todo[won], var)
+    return keep_best_variants(hand, energy, finger, done, todo, T_var, q_var, score, params, direction,
+                              object_center, object_radius, friction)
 
 
 # --- the stage ------------------------------------------------------------------------------------
