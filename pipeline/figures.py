@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
-from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults  # noqa: E402
+from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults, format_epsilon  # noqa: E402
 from stages.hand_model import HandModel  # noqa: E402
 from stages.object_model import ObjectModel  # noqa: E402
 
@@ -798,8 +798,8 @@ def grasp_caption(
         f"{grasps.energy_functional[i]:.2f}, palm {grasps.energy_palm[i]:.2f})   |   functional pad "
         f"{1000 * grasps.functional_distance[i]:.1f} mm / {math.degrees(grasps.functional_angle[i]):.0f} deg "
         f"from the part   |   penetration {1000 * max(0.0, float(grasps.penetration[i])):.1f} mm   |   "
-        f"{int(grasps.contact_count[i])} contacts   |   epsilon {grasps.epsilon[i]:.3f} "
-        f"(holding {grasps.epsilon_holding[i]:.3f})"
+        f"{int(grasps.contact_count[i])} contacts   |   epsilon {format_epsilon(grasps.epsilon[i])} "
+        f"(holding {format_epsilon(grasps.epsilon_holding[i])})"
     )
     if bool(grasps.success[i]):
         verdict = "FUNCTIONAL GRASP (pad on the part facing t, penetration within limit, force closure)"

@@ -35,7 +35,7 @@ import numpy as np
 
 from pipeline.config import PROJECT_ROOT, available_options, compose
 from pipeline.runner import RunResult, run_pipeline
-from stages.artifacts import Grasps, Heatmap, ReachMap
+from stages.artifacts import Grasps, Heatmap, ReachMap, format_epsilon
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
 from stages.object_model import load_object
@@ -90,8 +90,8 @@ def grasp_text(grasps: Grasps) -> str:
     n_ok = int(np.sum(grasps.attempt_success))
     metrics = (
         f"E {grasps.energy[i]:.2f}, pad {1000 * grasps.functional_distance[i]:.1f} mm / "
-        f"{np.degrees(grasps.functional_angle[i]):.0f} deg from the part, epsilon {grasps.epsilon[i]:.3f} "
-        f"(holding {grasps.epsilon_holding[i]:.3f})"
+        f"{np.degrees(grasps.functional_angle[i]):.0f} deg from the part, epsilon {format_epsilon(grasps.epsilon[i])} "
+        f"(holding {format_epsilon(grasps.epsilon_holding[i])})"
     )
     if bool(grasps.success[i]):
         return f"functional grasp in {n_ok}/{grasps.attempts} attempt(s): {metrics}"

@@ -293,6 +293,13 @@ class SimResults:
         }
 
 
+def format_epsilon(value: float) -> str:
+    """A Ferrari-Canny epsilon for display: 3 decimals, or 2 significant digits when positive but below 0.001
+    (a weak closure must not read as 0.000, which is no closure)."""
+    v = float(value)
+    return f"{v:.1e}" if 0.0 < v < 1e-3 else f"{v:.3f}"
+
+
 @dataclass(frozen=True)
 class Grasps:
     """Output of the plan stage: functional grasps, ``best_k`` per attempt, finished by auto-grasp.
@@ -425,7 +432,7 @@ class Grasps:
             f"pad {1000 * self.functional_distance[i]:.1f} mm / "
             f"{np.degrees(self.functional_angle[i]):.0f} deg from the part, penetration "
             f"{1000 * max(0.0, float(self.penetration[i])):.1f} mm, {int(self.contact_count[i])} contacts, "
-            f"epsilon {self.epsilon[i]:.3f} (holding {self.epsilon_holding[i]:.3f})"
+            f"epsilon {format_epsilon(self.epsilon[i])} (holding {format_epsilon(self.epsilon_holding[i])})"
         )
         timing = f"; {self.seconds_per_attempt:.2f} s per attempt"
         if n_ok:

@@ -11,6 +11,7 @@ import torch
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
+from stages.artifacts import format_epsilon
 from stages.grasp_quality import contact_wrenches, epsilon_volume, origin_outside_hull
 
 
@@ -245,3 +246,9 @@ def test_epsilon_only_path_skips_hulls_but_not_force_closure() -> None:
     # A closed grasp is never called outside, and the test settles the open ones without a hull.
     assert not said_outside[closed.numpy()].any()
     assert said_outside[~closed.numpy()].mean() > 0.9
+
+
+def test_a_weak_closure_is_not_displayed_as_zero() -> None:
+    assert format_epsilon(0.0) == "0.000"
+    assert format_epsilon(4.2e-4) == "4.2e-04"  # positive: force closure, however weak
+    assert format_epsilon(0.0494) == "0.049"
