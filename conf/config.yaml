@@ -91,6 +91,8 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
                             # open, palm moved onto the object, functional finger re-solved) from this many palm poses
   palm_first_distance: 0.04 # m the palm may move along its approach axis until it touches
   palm_first_shift: 0.008   # m: all but the first of those poses move the palm up to this far per axis (10x in rad)
+  palm_first_near: 0.02     # m: attempts still without a functional grasp also re-grasp palm first their grasps
+                            # whose pad ends this near the part, at any angle (0: off)
 
 simulate:                   # MuJoCo checks (stages/simulate.py, sim_protocol.py, sim_scene.py); s, m, N, rad
   timestep: 0.002

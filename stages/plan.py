@@ -193,6 +193,9 @@ class PlanParams:
         palm_first_distance: how far the palm may move along its approach axis until it touches, metres.
         palm_first_shift: all but the first palm-first retry start from the palm moved by up to this far
             along each palm axis (metres) and turned by up to ten times as many radians about each.
+        palm_first_near: attempts still without a functional grasp after the palm-first retries also
+            re-grasp palm first their other grasps whose pad ends within this far of the functional part
+            (at any angle), metres (0: off); see :func:`rescue_targets`.
     """
 
     steps: int = 490
@@ -231,6 +234,7 @@ class PlanParams:
     palm_first_retries: int = 16
     palm_first_distance: float = 0.04
     palm_first_shift: float = 0.008
+    palm_first_near: float = 0.02
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> PlanParams:
@@ -291,6 +295,7 @@ class PlanParams:
             palm_first_retries=get_int(cfg, "palm_first_retries", p, minimum=0),
             palm_first_distance=get_float(cfg, "palm_first_distance", p, minimum=0.0, maximum=0.1),
             palm_first_shift=get_float(cfg, "palm_first_shift", p, minimum=0.0, maximum=0.05),
+            palm_first_near=get_float(cfg, "palm_first_near", p, minimum=0.0, maximum=0.1),
         )
         return params
 
@@ -825,7 +830,8 @@ def finish(
     draws the perturbations; ``groups`` (B,), the attempt of each grasp, spares attempts that
     already have a functional grasp; None: every grasp is its own group), and with
     ``params.palm_first_retries`` those still without closure are re-grasped palm first
-    (:func:`retry_palm_first`).
+    (:func:`retry_palm_first`), and with ``params.palm_first_near`` so are the grasps near the part in
+    attempts that still have no functional grasp (:func:`rescue_targets`).
     """
     T_object_palm = approach_to_contact(hand, energy, q, T_object_palm, params)
     if params.refine_functional:
@@ -838,6 +844,9 @@ def finish(
     if params.palm_first_retries > 0:
         done = retry_palm_first(hand, energy, finger, done, params, direction, functional_point, object_center,
                                 object_radius, friction, generator, groups)
+        if params.palm_first_near > 0:
+            done = retry_palm_first(hand, energy, finger, done, params, direction, functional_point, object_center,
+                                    object_radius, friction, generator, groups, rescue_targets(done, params, groups))
     return done
 
 
@@ -1007,6 +1016,19 @@ def retry_targets(done: Finished, params: PlanParams, groups: np.ndarray | None)
     return np.nonzero(retry)[0]
 
 
+def rescue_targets(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
+    """Rows (indices) of ``done`` to re-grasp palm first although their pad is off the part: in no solved
+    group, not usable (:meth:`Finished.usable`: those had their retries), the pad within
+    ``params.palm_first_near`` of the part at any angle (the re-grasp re-solves the finger) and
+    penetration within ``max_penetration``."""
+    usable = done.usable(params)
+    near = (done.functional_distance <= params.palm_first_near) & (done.terms["penetration"] <= params.max_penetration)
+    near &= ~usable
+    if groups is not None:
+        near &= ~np.isin(groups, np.unique(groups[usable & (done.epsilon_holding > 0)]))
+    return np.nonzero(near)[0]
+
+
 def keep_best_variants(
     hand: HandModel,
     energy: GraspEnergy,
@@ -1153,6 +1175,7 @@ def retry_palm_first(
     friction: float,
     generator: torch.Generator,
     groups: np.ndarray | None = None,
+    todo: np.ndarray | None = None,
 ) -> Finished:
     """Re-grasp palm first the functional grasps whose holding contacts still lack force closure.
 
@@ -1163,9 +1186,10 @@ def retry_palm_first(
     each is re-placed by :func:`palm_first` (the palm onto the object, the functional finger
     re-solved onto the part) and its other fingers close (:func:`close_and_measure`). The variant
     with the largest positive holding epsilon that is functional with penetration within
-    ``max_penetration`` replaces the grasp; grasps no variant closes stay as they are.
+    ``max_penetration`` replaces the grasp; grasps no variant closes stay as they are. ``todo``
+    (indices) names other grasps to re-grasp instead (:func:`rescue_targets`).
     """
-    todo = retry_targets(done, params, groups)
+    todo = retry_targets(done, params, groups) if todo is None else todo
     V = params.palm_first_retries
     if len(todo) == 0 or V == 0:
         return done

@@ -471,37 +471,32 @@ def barrett_remote() -> dict[str, Any]:
             "params": params}
 
 
-def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barrett_remote: dict[str, Any]) -> None:
-    """The Barrett's usual miss, fingertips on the remote with the palm off it, re-grasped palm first: the palm
-    touches the remote (trimesh's distance to the mesh, not the planner's grid), the pad is on the button
-    facing t (plain pad geometry), nothing penetrates beyond the limit (trimesh), and the holding contacts
-    have force closure by an independent recomputation; grasps that needed no retry are untouched."""
-    c = barrett_remote
-    hand, obj, finger, g, params = c["hand"], c["obj"], c["finger"], c["grasps"], c["params"]
+def finish_barrett_remote(c: dict[str, Any], p: plan.PlanParams, T_object_palm: np.ndarray | None = None) -> plan.Finished:
+    """The fixture's planned grasps (or its joints at ``T_object_palm`` (G, 4, 4)) finished with ``p``, each grasp
+    its own group."""
+    obj, g = c["obj"], c["grasps"]
     center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
     radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
+    T = g.T_object_palm if T_object_palm is None else T_object_palm
+    return plan.finish(c["hand"], c["energy"], c["finger"], torch.as_tensor(T), torch.as_tensor(g.joints), p,
+                       obj.functional_point, obj.function_direction, center, radius, obj.friction,
+                       generator=torch.Generator().manual_seed(0))
 
-    def finish(p: plan.PlanParams) -> plan.Finished:
-        return plan.finish(hand, c["energy"], finger, torch.as_tensor(g.T_object_palm), torch.as_tensor(g.joints),
-                           p, obj.functional_point, obj.function_direction, center, radius, obj.friction,
-                           generator=torch.Generator().manual_seed(0))
 
-    plain = finish(dataclasses.replace(params, holding_retries=0, palm_first_retries=0))
-    retried = finish(dataclasses.replace(params, holding_retries=0))
-    changed = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
-        retried.joints != plain.joints, axis=1)
-    print(f"palm first: {int(changed.sum())} of {len(changed)} grasps re-grasped; holding closure "
-          f"{int((plain.epsilon_holding > 0).sum())} -> {int((retried.epsilon_holding > 0).sum())}")
-    assert changed.any(), "no grasp re-grasped palm first"
-    assert not np.any(changed & ~(plain.usable(params) & (plain.epsilon_holding <= 0)))
-    samples = c["samples"]
+def assert_regrasped_palm_first(c: dict[str, Any], done: plan.Finished, rows: np.ndarray) -> None:
+    """Each of ``rows`` of ``done`` is a palm-first grasp, checked without the planner's grid: the palm touches the
+    object (trimesh's distance to the mesh), nothing penetrates beyond the limit, the pad is on the functional
+    faces facing t (plain pad geometry), and the holding contacts have force closure (:func:`assert_holding_closure`)."""
+    hand, obj, finger, params, samples = c["hand"], c["obj"], c["finger"], c["params"], c["samples"]
+    center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
+    radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
     grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
     palm = (hand.sphere_body == hand.palm_body).numpy()
     f = hand.finger_index(finger)
     t = np.asarray(obj.function_direction)
     part = obj.mesh.submesh([obj.functional_faces], append=True)
-    for i in np.nonzero(changed)[0]:
-        q, T = torch.as_tensor(retried.joints[i]), torch.as_tensor(retried.T_object_palm[i])
+    for i in rows:
+        q, T = torch.as_tensor(done.joints[i]), torch.as_tensor(done.T_object_palm[i])
         gap = -trimesh.proximity.signed_distance(obj.mesh, hand.spheres(q, T).numpy()) - hand.sphere_radius.numpy()
         assert gap[palm].min() <= params.contact_distance, f"grasp {i}: palm {1000 * gap[palm].min():.1f} mm off"
         assert gap.min() >= -params.max_penetration - 0.0005
@@ -509,8 +504,50 @@ def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barr
         along_pad = plan.pad_segment(hand, finger, q.unsqueeze(0), T.unsqueeze(0))[0].numpy()
         _, to_part, _ = trimesh.proximity.closest_point(part, along_pad)
         assert to_part.min() <= params.functional_distance + 0.0005, f"grasp {i}: pad {1000 * to_part.min():.1f} mm off"
-        assert_holding_closure(hand, finger, grid, retried.joints[i], retried.T_object_palm[i], obj.friction,
-                               center, radius)
+        assert_holding_closure(hand, finger, grid, done.joints[i], done.T_object_palm[i], obj.friction, center, radius)
+
+
+def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barrett_remote: dict[str, Any]) -> None:
+    """The Barrett's usual miss, fingertips on the remote with the palm off it, re-grasped palm first: the palm
+    touches the remote (trimesh's distance to the mesh, not the planner's grid), the pad is on the button
+    facing t (plain pad geometry), nothing penetrates beyond the limit (trimesh), and the holding contacts
+    have force closure by an independent recomputation; grasps that needed no retry are untouched."""
+    c = barrett_remote
+    params = dataclasses.replace(c["params"], holding_retries=0, palm_first_near=0.0)
+    plain = finish_barrett_remote(c, dataclasses.replace(params, palm_first_retries=0))
+    retried = finish_barrett_remote(c, params)
+    changed = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
+        retried.joints != plain.joints, axis=1)
+    print(f"palm first: {int(changed.sum())} of {len(changed)} grasps re-grasped; holding closure "
+          f"{int((plain.epsilon_holding > 0).sum())} -> {int((retried.epsilon_holding > 0).sum())}")
+    assert changed.any(), "no grasp re-grasped palm first"
+    assert not np.any(changed & ~(plain.usable(params) & (plain.epsilon_holding <= 0)))
+    assert_regrasped_palm_first(c, retried, np.nonzero(changed)[0])
+
+
+def test_grasps_with_the_pad_near_the_part_are_rescued_palm_first(barrett_remote: dict[str, Any]) -> None:
+    """Grasps whose pad ends off the button but within ``palm_first_near`` of it (the planned grasps with the palm
+    moved 12 mm sideways) become functional grasps palm first, verified as the palm-first retries are; the others
+    are untouched."""
+    c = barrett_remote
+    hand, params = c["hand"], dataclasses.replace(c["params"], holding_retries=0)
+    # Move each palm 12 mm along a palm axis perpendicular to its approach axis.
+    a = hand.palm_approach.numpy()
+    side = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+    offset = np.eye(4)
+    offset[:3, 3] = -0.012 * side / np.linalg.norm(side)
+    T_moved = c["grasps"].T_object_palm @ offset
+    plain = finish_barrett_remote(c, dataclasses.replace(params, palm_first_near=0.0), T_moved)
+    rescued = finish_barrett_remote(c, params, T_moved)
+    changed = np.any(rescued.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
+        rescued.joints != plain.joints, axis=1)
+    off = ~plain.usable(params) & (plain.functional_distance <= params.palm_first_near)
+    print(f"rescue: {int(off.sum())} of {len(off)} grasps off the part within {params.palm_first_near} m, "
+          f"{int(changed.sum())} rescued; functional {int((plain.usable(params) & (plain.epsilon_holding > 0)).sum())}"
+          f" -> {int((rescued.usable(params) & (rescued.epsilon_holding > 0)).sum())}")
+    assert changed.any(), "no grasp rescued palm first"
+    assert not np.any(changed & ~off)
+    assert_regrasped_palm_first(c, rescued, np.nonzero(changed)[0])
 
 
 def test_grasp_energies_are_recomputed_from_the_stored_state(planned: Grasps, box_case: dict[str, Any]) -> None:
