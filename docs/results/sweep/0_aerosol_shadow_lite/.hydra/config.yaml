@@ -82,6 +82,7 @@ plan:
   palm_first_retries: 16
   palm_first_distance: 0.04
   palm_first_shift: 0.008
+  palm_first_near: 0.02
 simulate:
   timestep: 0.002
   approach_time: 0.15
