@@ -194,8 +194,9 @@ class PlanParams:
         palm_first_shift: all but the first palm-first retry start from the palm moved by up to this far
             along each palm axis (metres) and turned by up to ten times as many radians about each.
         palm_first_near: attempts still without a functional grasp after the palm-first retries also
-            re-grasp palm first their other grasps whose pad ends within this far of the functional part
-            (at any angle), metres (0: off); see :func:`rescue_targets`.
+            re-grasp palm first (``palm_first_retries`` variants each, so off when that is 0) their other
+            grasps whose pad ends within this far of the functional part (at any angle), metres (0: off);
+            see :func:`rescue_targets`.
     """
 
     steps: int = 490
@@ -1006,14 +1007,16 @@ def retry_holding(
                               object_center, object_radius, friction)
 
 
+def unsolved(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
+    """(G,) bool: the grasp's group holds no functional grasp yet (None: every grasp is its own group)."""
+    solved = done.usable(params) & (done.epsilon_holding > 0)
+    return ~solved if groups is None else ~np.isin(groups, np.unique(groups[solved]))
+
+
 def retry_targets(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
     """Rows (indices) of ``done`` to retry: functional but for holding closure, in no solved group."""
-    usable = done.usable(params)
-    retry = usable & (done.epsilon_holding <= 0)
-    if groups is not None:
-        solved = np.unique(groups[usable & (done.epsilon_holding > 0)])
-        retry &= ~np.isin(groups, solved)
-    return np.nonzero(retry)[0]
+    retry = done.usable(params) & (done.epsilon_holding <= 0)
+    return np.nonzero(retry & unsolved(done, params, groups))[0]
 
 
 def rescue_targets(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
@@ -1021,12 +1024,8 @@ def rescue_targets(done: Finished, params: PlanParams, groups: np.ndarray | None
     group, not usable (:meth:`Finished.usable`: those had their retries), the pad within
     ``params.palm_first_near`` of the part at any angle (the re-grasp re-solves the finger) and
     penetration within ``max_penetration``."""
-    usable = done.usable(params)
     near = (done.functional_distance <= params.palm_first_near) & (done.terms["penetration"] <= params.max_penetration)
-    near &= ~usable
-    if groups is not None:
-        near &= ~np.isin(groups, np.unique(groups[usable & (done.epsilon_holding > 0)]))
-    return np.nonzero(near)[0]
+    return np.nonzero(near & ~done.usable(params) & unsolved(done, params, groups))[0]
 
 
 def keep_best_variants(
