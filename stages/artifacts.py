@@ -318,7 +318,8 @@ class Grasps:
         step_found: (G,) GraspIt step counter k at which the state entered its chain's best list.
         functional_distance: (G,) metres, functional pad segment to the functional part's samples.
         functional_angle: (G,) radians, pad normal to the function direction t.
-        penetration: (G,) metres, deepest collision-sphere penetration into the object (<= 0: none).
+        penetration: (G,) metres, deepest collision-sphere penetration into the object or of two fingers'
+            spheres into each other (<= 0: none).
         contact_count: (G,) virtual contacts within the contact distance of the surface.
         epsilon, volume: (G,) Ferrari-Canny epsilon and wrench-hull volume of all contacts.
         epsilon_holding, volume_holding: (G,) the same without the functional finger's contacts.
@@ -342,7 +343,8 @@ class Grasps:
     """
 
     STAGE: ClassVar[str] = "plan"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    # 2: closing stops on other fingers, and fingers crossing each other count as penetration.
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     T_object_palm: np.ndarray
     joints: np.ndarray

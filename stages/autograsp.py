@@ -32,10 +32,14 @@ and distal phalanges on (a finger with one DOF, as the Barrett's, stops as a
 whole either way). A DOF (or, by default, a finger) whose links already touch at
 the start does not move. So closing never
 creates penetration beyond ``touch`` as seen by the SDF grid (the grid's own
-interpolation error comes on top). Collisions between the hand's own links are
-not checked: with nothing in reach every finger closes to its limit, given
-``max_steps * step`` covers its widest closing DOF (the Shadow J0 spans 3.142 rad,
-more than the default 300 x 0.01 rad).
+interpolation error comes on top). With ``self_collision`` (the planner's
+setting, GraspIt's behaviour) a link also stops on the other fingers' links,
+kept fingers included: the gap is then the smaller of the SDF gap and the gap to
+the other fingers' collision spheres, both where they are and where they would
+step (so no pair of fingers ends crossed whichever of them moves). Without it,
+collisions between the hand's own links are not checked: with nothing in reach
+every finger closes to its limit, given ``max_steps * step`` covers its widest
+closing DOF (the Shadow J0 spans 3.142 rad, more than the default 300 x 0.01 rad).
 
 Contacts are the hand's virtual contacts (``hand.contacts``) within
 ``contact_distance`` of the surface, projected onto it along the SDF gradient.
@@ -159,6 +163,7 @@ def close_fingers(
     max_steps: int = 300,
     contact_distance: float = 0.002,
     per_dof: bool = False,
+    self_collision: bool = False,
 ) -> AutoGraspResult:
     """Close every finger not in ``keep_fingers`` onto the object until it touches or hits its limits.
 
@@ -177,6 +182,9 @@ def close_fingers(
         contact_distance: a virtual contact counts when its |SDF distance| is at most this, metres.
         per_dof: each closing DOF stops when a link it moves touches (GraspIt); False: a finger
             stops as a whole when any of its links touches.
+        self_collision: links also stop on the other fingers (kept ones included), as GraspIt's
+            auto-grasp stops on any collision: a gap is then the smaller of the SDF gap and the gap
+            to other fingers' spheres (:meth:`HandModel.self_collision_spheres`).
 
     Returns:
         The closed joint values and the contacts, see :class:`AutoGraspResult`. Only the joints
@@ -228,22 +236,46 @@ def close_fingers(
         return q0 + (a - a0) @ hand.coupling.T
 
     # Only spheres that closing moves are queried (the palm's are most of them and never move).
+    masks_all, dof_masks_all = masks, dof_masks  # (F, n_spheres), (K, n_spheres)
     used = torch.nonzero(masks.any(dim=0)).flatten()
     masks, radius = masks[:, used], hand.sphere_radius[used]
     dof_masks = dof_masks[:, used]
     body, center = hand.sphere_body[used], hand.sphere_center[used]
 
-    def gaps(a: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-finger gap (B, F) and per-closing-DOF gap (B, K): min over the spheres they move of
-        SDF distance minus radius, metres; with ``rows`` (R,), ``a`` (R, n_dof) holds those grasps only."""
-        if rows is None:
-            q_now, T_now = joints(a), T
-        else:
-            q_now, T_now = q0[rows] + (a - a0[rows]) @ hand.coupling.T, T[rows]
-        d, _ = sdf(hand.forward(q_now, T_now).transform_points(body, center))
+    # Finger against finger: the closing-moved spheres among the self-collision ones (rows) against every
+    # finger's (columns), of other fingers only.
+    if self_collision:
+        own = hand.self_collision_spheres()
+        own_finger = hand.sphere_fingers()[own]
+        own_moved = torch.nonzero(masks_all[:, own].any(dim=0)).flatten()  # indices into ``own``
+        cross = own_finger[own_moved].unsqueeze(1) != own_finger.unsqueeze(0)  # (M, S2)
+        radius_sum = hand.sphere_radius[own][own_moved].unsqueeze(1) + hand.sphere_radius[own].unsqueeze(0)
+        moved_of_dof = torch.stack([moved_k[own][own_moved] for moved_k in dof_masks_all]) if rows else (
+            torch.zeros(0, len(own_moved), dtype=torch.bool, device=dev))  # (K, M)
+        moved_of_finger = masks_all[:, own][:, own_moved]  # (F, M)
+
+    def gaps(
+        a: torch.Tensor, others: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Per-finger gap (B, F) and per-closing-DOF gap (B, K): min over the spheres they move of SDF distance
+        minus radius, metres, and with self-collision of the distance to other fingers' spheres minus both
+        radii, at ``a`` and (conservatively, whichever of the two others end at) at ``others`` (B, S2, 3);
+        and the self-collision spheres at ``a`` (None without self-collision)."""
+        poses = hand.forward(joints(a), T)
+        d, _ = sdf(poses.transform_points(body, center))
         clearance = (d - radius).unsqueeze(1)  # (B, 1, S)
         per_finger = torch.where(masks, clearance, torch.inf).amin(dim=-1)
-        return per_finger, torch.where(dof_masks, clearance, torch.inf).amin(dim=-1)
+        per_dof = torch.where(dof_masks, clearance, torch.inf).amin(dim=-1)
+        if not self_collision:
+            return per_finger, per_dof, None
+        c = poses.transform_points(hand.sphere_body[own], hand.sphere_center[own])  # (B, S2, 3)
+        near = torch.cdist(c[:, own_moved], c)
+        if others is not None:
+            near = torch.minimum(near, torch.cdist(c[:, own_moved], others))
+        gap = torch.where(cross, near - radius_sum, torch.inf).amin(dim=-1).unsqueeze(1)  # (B, 1, M)
+        per_finger = torch.minimum(per_finger, torch.where(moved_of_finger, gap, torch.inf).amin(dim=-1))
+        per_dof = torch.minimum(per_dof, torch.where(moved_of_dof, gap, torch.inf).amin(dim=-1))
+        return per_finger, per_dof, c
 
     def finger_any(x: torch.Tensor) -> torch.Tensor:
         """(B, F): some closing DOF of the finger is set in ``x`` (B, K)."""
@@ -279,13 +311,15 @@ def close_fingers(
     fraction = torch.ones(B, n_fingers, dtype=dt, device=dev)
     halvings = torch.zeros(B, n_fingers, dtype=torch.long, device=dev)
     taken = torch.zeros(B, n_fingers, dtype=torch.long, device=dev)
+    c_now = None  # the self-collision spheres at ``a`` (with self_collision)
     if bool(moving.any()):
-        g_f, g_k = gaps(a)
+        g_f, g_k, c_now = gaps(a)
         touched = moving & (g_f <= touch)
         moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
         moving = finger_any(moving_k)
     # Fingers' spheres are disjoint and each moves with its own finger's DOF only, so one query at
-    # the candidate gives every finger's gap whether or not the others' steps are taken.
+    # the candidate gives every finger's gap to the object whether or not the others' steps are taken;
+    # against other fingers, the gap is to both where they are and where they would step.
     for _ in range(max_steps * (BISECTIONS + 2)):
         if not bool(moving.any()):
             break
@@ -294,10 +328,12 @@ def close_fingers(
         delta = direction * torch.minimum(remaining(a), torch.tensor(step, dtype=dt, device=dev))  # (B, F, n_dof)
         delta = delta * dof_vector(moving_k).unsqueeze(1)
         trial = torch.where(moving, fraction, 0.0)
-        g_f_new, g_k_new = gaps(_advance(a, delta, trial))
+        g_f_new, g_k_new, c_new = gaps(_advance(a, delta, trial), c_now)
         ok = moving & (g_f_new >= -touch)
         over = moving & ~ok
         a = _advance(a, delta, torch.where(ok, trial, 0.0))
+        if c_new is not None:
+            c_now = torch.where(ok[:, own_finger].unsqueeze(-1), c_new, c_now)
         g_f = torch.where(ok, g_f_new, g_f)
         g_k = torch.where(ok[:, dof_finger], g_k_new, g_k)
         taken += ok.long()

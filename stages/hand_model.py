@@ -27,6 +27,9 @@ from stages.hand_metadata import HandMetadata, load_hand_metadata
 from stages.hand_primitives import derive_contacts, derive_spheres
 from stages.kinematics import BodyPoses, KinematicTree
 
+#: Finger-against-finger checks use every SELF_COLLISION_STRIDE-th collision sphere of each finger link.
+SELF_COLLISION_STRIDE = 2
+
 
 def load_mujoco_model(path: Path) -> mujoco.MjModel:
     """Compile an MJCF or URDF file with MuJoCo, with a one-line error on failure."""
@@ -320,3 +323,21 @@ class HandModel:
         """Collision sphere centres in the world, (..., n_spheres, 3); radii are :attr:`sphere_radius`."""
         poses = self.forward(q, T_world_palm)
         return poses.transform_points(self.sphere_body, self.sphere_center)
+
+    def sphere_fingers(self) -> torch.Tensor:
+        """Finger index (n_spheres,) of each collision sphere: the finger whose joints move its body (-1: palm)."""
+        finger_of_sphere = torch.full((len(self.sphere_body),), -1, dtype=torch.long, device=self.device)
+        for f, name in enumerate(self.finger_names):
+            moved = self.tree.moves[:, self.finger_joints[name]].any(dim=1)  # (n_bodies,)
+            finger_of_sphere[moved[self.sphere_body]] = f
+        return finger_of_sphere
+
+    def self_collision_spheres(self) -> torch.Tensor:
+        """Indices (S,) of the spheres checked finger against finger: every :data:`SELF_COLLISION_STRIDE`-th of
+        each finger link's (a link's spheres overlap heavily)."""
+        finger_of_sphere = self.sphere_fingers()
+        keep = []
+        for b in torch.unique(self.sphere_body[finger_of_sphere >= 0]).tolist():
+            on_body = torch.nonzero((self.sphere_body == b) & (finger_of_sphere >= 0)).flatten()
+            keep.append(on_body[::SELF_COLLISION_STRIDE])
+        return torch.cat(keep) if keep else torch.zeros(0, dtype=torch.long, device=self.device)

@@ -60,7 +60,8 @@ A grasp is a **functional grasp** (``success``) when
 - the functional finger's pad (its segment, ``pad.span``) is within ``functional_distance``
   (5 mm) of the functional part's surface samples and its outward normal within
   ``functional_angle_deg`` (30 degrees) of t (``functional_ok``);
-- no collision sphere penetrates the object deeper than ``max_penetration`` (2 mm); and
+- no collision sphere penetrates the object, and no two fingers' spheres each other, deeper than
+  ``max_penetration`` (2 mm); and
 - the holding contacts give force closure: the contacts after closing (collision spheres
   within ``contact_distance`` of the surface, one per link and ``CONTACT_CELL`` cube) of
   the palm and the other fingers have a positive Ferrari-Canny epsilon (friction
@@ -130,8 +131,6 @@ POSTURE_JUMP_FRACTION = 0.25
 PAD_SAMPLES = 7
 #: Orders of an attempt's finished grasps (PlanParams.rank).
 RANKINGS = ("energy", "verified")
-#: Self-collision checks every SELF_STRIDE-th collision sphere of each finger link.
-SELF_STRIDE = 2
 #: Contacts after closing: one per link and cube of this size (object frame), metres.
 CONTACT_CELL = 0.015
 #: Step of the approach to contact, metres.
@@ -487,18 +486,9 @@ class Collider:
         self.origin = torch.as_tensor(samples.sdf_origin, dtype=dt, device=dev)
         self.extent = float(samples.sdf_spacing) * (torch.as_tensor(values.shape, dtype=dt, device=dev) - 1)
         self.radius = hand.sphere_radius
-        finger_of_sphere = torch.full((len(hand.sphere_body),), -1, dtype=torch.long, device=dev)
-        for f, name in enumerate(hand.finger_names):
-            moved = hand.tree.moves[:, hand.finger_joints[name]].any(dim=1)  # (n_bodies,)
-            finger_of_sphere[moved[hand.sphere_body]] = f
+        finger_of_sphere = hand.sphere_fingers()
         self.finger_of_sphere = finger_of_sphere
-
-        # Self-collision uses every SELF_STRIDE-th sphere of each finger link (they overlap heavily).
-        keep = []
-        for b in torch.unique(hand.sphere_body[finger_of_sphere >= 0]).tolist():
-            on_body = torch.nonzero((hand.sphere_body == b) & (finger_of_sphere >= 0)).flatten()
-            keep.append(on_body[::SELF_STRIDE])
-        self.finger_spheres = torch.cat(keep) if keep else torch.zeros(0, dtype=torch.long, device=dev)
+        self.finger_spheres = hand.self_collision_spheres()
         fs = finger_of_sphere[self.finger_spheres]
         self.cross = (fs.unsqueeze(0) != fs.unsqueeze(1)) if self_collision and len(fs) else None
         r = self.radius[self.finger_spheres]
@@ -872,7 +862,7 @@ def close_and_measure(
     """
     res = close_fingers(
         hand, q, T_object_palm, energy.sdf, keep_fingers=[finger], step=params.close_step, touch=params.touch,
-        contact_distance=params.contact_distance, per_dof=True,
+        contact_distance=params.contact_distance, per_dof=True, self_collision=params.self_collision,
     )
     qc = res.q
     if DEBUG:
@@ -882,7 +872,9 @@ def close_and_measure(
     d, angle = functional_metrics(hand, energy, finger, qc, T_object_palm, t)
     centers = hand.spheres(qc, T_object_palm)
     dist, _ = energy.sdf(centers)
-    penetration = (hand.sphere_radius - dist).amax(dim=-1)
+    # Fingers crossing each other count as penetration too (re-solving the functional finger onto the part
+    # can move it into a holding finger; closing stops on other fingers but cannot undo that).
+    penetration = torch.maximum((hand.sphere_radius - dist).amax(dim=-1), terms.self_overlap)
     # Contacts as GraspIt collects them after closing: where the hand's collision geometry (its
     # spheres) lies within contact_distance of the surface, at the nearest surface point, pushing
     # along the inward normal.

@@ -13,6 +13,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 import trimesh
@@ -20,6 +21,7 @@ import trimesh
 from pipeline.config import compose
 from pipeline.runner import RunResult, run_pipeline
 from pipeline.store import ArtifactStore
+from stages.hand_model import HandModel
 
 
 @pytest.fixture(scope="module")
@@ -204,3 +206,23 @@ def filled_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     result, _ = run(overrides(path))
     assert result.status() == {"sample": "computed"}
     return path
+
+
+def mujoco_finger_overlap(hand: HandModel, q: np.ndarray) -> float:
+    """Deepest overlap (m, >= 0) of two different fingers' collision geoms at joints ``q`` (n,), from MuJoCo's own
+    contacts on the hand's MJCF (its collision filter and exclusions)."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    for name, value in zip(hand.joint_names, q, strict=True):
+        d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = value
+    mujoco.mj_forward(m, d)
+    finger = hand.sphere_fingers()  # finger of each sphere; bodies through the spheres on them
+    finger_of_body = {int(b): int(f) for b, f in zip(hand.sphere_body.tolist(), finger.tolist(), strict=True)}
+    depth = 0.0
+    for c in d.contact[: d.ncon]:
+        f1 = finger_of_body.get(int(m.geom_bodyid[c.geom1]), -1)
+        f2 = finger_of_body.get(int(m.geom_bodyid[c.geom2]), -1)
+        if f1 >= 0 and f2 >= 0 and f1 != f2:
+            depth = max(depth, -float(c.dist))
+    return depth
+

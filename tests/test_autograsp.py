@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from conftest import mujoco_finger_overlap
 
 from pipeline.config import compose
 from stages.autograsp import AutoGraspResult, close_fingers, closing_dofs, finger_sphere_masks
@@ -286,3 +287,35 @@ def test_bad_arguments_say_what_was_expected(barrett_box) -> None:
         close_fingers(hand, q[:, :3], T, sdf)
     with pytest.raises(HandSpecError, match="no finger 'thumb'"):
         close_fingers(hand, q, T, sdf, keep_fingers=("thumb",))
+
+
+@pytest.mark.parametrize(("name", "kept"), [("shadow", "ff"), ("barrett", "f1")])
+def test_with_self_collision_closing_fingers_stop_on_the_other_fingers(name: str, kept: str, barrett_box) -> None:
+    """64 random hands far from any object (spreads, thumb rotation and the kept finger anywhere in their ranges, the
+    other fingers open): closed without self-collision, most end with two fingers crossed (MuJoCo's contacts on the
+    hand's MJCF: up to 13 mm deep on the Shadow Hand Lite, 22 mm on the Barrett); with it, none of those that start
+    apart ends more than 1 mm into another finger (the collision spheres approximate the capsules), the kept finger
+    is unchanged, and a finger that stopped short of its limits did so on another finger."""
+    hand, sdf = hand_of(name), barrett_box[2]
+    rng = np.random.default_rng(0)
+    lo, hi = hand.a_lower.numpy(), hand.a_upper.numpy()
+    a = rng.uniform(lo, hi, size=(64, hand.n_dof))
+    closing = [c.dof for f, dofs in closing_dofs(hand).items() if f != kept for c in dofs]
+    a[:, closing] = lo[closing]
+    q = hand.joints_from_dofs(torch.as_tensor(a))
+    T = pose(np.eye(3), [0.0, 0.0, 1.0]).repeat(len(q), 1, 1)
+    apart = np.array([mujoco_finger_overlap(hand, qb.numpy()) == 0.0 for qb in q])
+    assert apart.sum() >= 30
+    crossing = close_fingers(hand, q, T, sdf, keep_fingers=(kept,), max_steps=400)
+    result = close_fingers(hand, q, T, sdf, keep_fingers=(kept,), max_steps=400, self_collision=True)
+    before = np.array([mujoco_finger_overlap(hand, qb.numpy()) for qb in crossing.q[apart]])
+    after = np.array([mujoco_finger_overlap(hand, qb.numpy()) for qb in result.q[apart]])
+    print(f"\n{name}: crossed without self-collision {int((before > 0.002).sum())}/{int(apart.sum())} "
+          f"(deepest {1000 * before.max():.1f} mm); with it deepest {1000 * after.max():.2f} mm")
+    assert (before > 0.002).mean() > 0.5 and before.max() > 0.01
+    assert after.max() <= 0.001
+    own = hand.finger_joints[kept]
+    assert torch.equal(result.q[:, own], q[:, own])
+    # Nothing but fingers is in reach: a finger short of its closing limits stopped on another finger.
+    short = result.touched[torch.as_tensor(apart)]
+    assert bool(short.any()) and not bool(crossing.touched.any())

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import run
+from conftest import mujoco_finger_overlap, run
 from scipy.spatial.transform import Rotation
 
 from pipeline.config import compose
@@ -452,10 +452,11 @@ def assert_holding_closure(
 
 
 @pytest.fixture(scope="module")
-def barrett_remote() -> dict[str, Any]:
-    """The slim remote with the Barrett (thumb-role finger f1 on the button): the default stages, 32 reach trials,
-    and two planned attempts without the palm-first retries."""
-    cfg = compose(["+object=remote_slim", "+hand=barrett"])
+def barrett_spray() -> dict[str, Any]:
+    """The YCB spray with the Barrett (f1 on the trigger): the default stages, 32 reach trials, and two planned
+    attempts without the palm-first retries. (The slim remote's palm-first grasps held it only with f2 and f3
+    curled through each other; closing now stops them on each other, and none closes.)"""
+    cfg = compose(["+object=ycb_spray", "+hand=barrett"])
     obj, hand = load_object(cfg["object"]), hand_of("barrett")
     samples = sample.run(sample.SampleParams.from_config(cfg["sample"]), obj, seed=0)
     finger = reach.resolve_functional_finger(hand, obj)
@@ -471,7 +472,7 @@ def barrett_remote() -> dict[str, Any]:
             "params": params}
 
 
-def finish_barrett_remote(c: dict[str, Any], p: plan.PlanParams, T_object_palm: np.ndarray | None = None) -> plan.Finished:
+def finish_barrett_spray(c: dict[str, Any], p: plan.PlanParams, T_object_palm: np.ndarray | None = None) -> plan.Finished:
     """The fixture's planned grasps (or its joints at ``T_object_palm`` (G, 4, 4)) finished with ``p``, each grasp
     its own group."""
     obj, g = c["obj"], c["grasps"]
@@ -485,8 +486,10 @@ def finish_barrett_remote(c: dict[str, Any], p: plan.PlanParams, T_object_palm: 
 
 def assert_regrasped_palm_first(c: dict[str, Any], done: plan.Finished, rows: np.ndarray) -> None:
     """Each of ``rows`` of ``done`` is a palm-first grasp, checked without the planner's grid: the palm touches the
-    object (trimesh's distance to the mesh), nothing penetrates beyond the limit, the pad is on the functional
-    faces facing t (plain pad geometry), and the holding contacts have force closure (:func:`assert_holding_closure`)."""
+    object (trimesh's distance to the mesh), nothing penetrates beyond the limit, no two fingers cross (MuJoCo's
+    contacts on the hand's MJCF, within the spheres' 1 mm approximation of its capsules), the pad is on the
+    functional faces facing t (plain pad geometry), and the holding contacts have force closure
+    (:func:`assert_holding_closure`)."""
     hand, obj, finger, params, samples = c["hand"], c["obj"], c["finger"], c["params"], c["samples"]
     center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
     radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
@@ -500,6 +503,7 @@ def assert_regrasped_palm_first(c: dict[str, Any], done: plan.Finished, rows: np
         gap = -trimesh.proximity.signed_distance(obj.mesh, hand.spheres(q, T).numpy()) - hand.sphere_radius.numpy()
         assert gap[palm].min() <= params.contact_distance, f"grasp {i}: palm {1000 * gap[palm].min():.1f} mm off"
         assert gap.min() >= -params.max_penetration - 0.0005
+        assert mujoco_finger_overlap(hand, done.joints[i]) <= 0.001, f"grasp {i}: fingers cross"
         assert float(hand.pads(q, T).normal[f].numpy() @ t) > math.cos(math.radians(params.functional_angle_deg))
         along_pad = plan.pad_segment(hand, finger, q.unsqueeze(0), T.unsqueeze(0))[0].numpy()
         _, to_part, _ = trimesh.proximity.closest_point(part, along_pad)
@@ -507,15 +511,15 @@ def assert_regrasped_palm_first(c: dict[str, Any], done: plan.Finished, rows: np
         assert_holding_closure(hand, finger, grid, done.joints[i], done.T_object_palm[i], obj.friction, center, radius)
 
 
-def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barrett_remote: dict[str, Any]) -> None:
-    """The Barrett's usual miss, fingertips on the remote with the palm off it, re-grasped palm first: the palm
-    touches the remote (trimesh's distance to the mesh, not the planner's grid), the pad is on the button
+def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barrett_spray: dict[str, Any]) -> None:
+    """The Barrett's usual miss, fingertips on the spray with the palm off it, re-grasped palm first: the palm
+    touches the spray (trimesh's distance to the mesh, not the planner's grid), the pad is on the trigger
     facing t (plain pad geometry), nothing penetrates beyond the limit (trimesh), and the holding contacts
     have force closure by an independent recomputation; grasps that needed no retry are untouched."""
-    c = barrett_remote
+    c = barrett_spray
     params = dataclasses.replace(c["params"], holding_retries=0, palm_first_near=0.0)
-    plain = finish_barrett_remote(c, dataclasses.replace(params, palm_first_retries=0))
-    retried = finish_barrett_remote(c, params)
+    plain = finish_barrett_spray(c, dataclasses.replace(params, palm_first_retries=0))
+    retried = finish_barrett_spray(c, params)
     changed = np.any(retried.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
         retried.joints != plain.joints, axis=1)
     print(f"palm first: {int(changed.sum())} of {len(changed)} grasps re-grasped; holding closure "
@@ -525,11 +529,11 @@ def test_palm_first_retries_put_the_palm_on_the_object_and_verified_closure(barr
     assert_regrasped_palm_first(c, retried, np.nonzero(changed)[0])
 
 
-def test_grasps_with_the_pad_near_the_part_are_rescued_palm_first(barrett_remote: dict[str, Any]) -> None:
-    """Grasps whose pad ends off the button but within ``palm_first_near`` of it (the planned grasps with the palm
+def test_grasps_with_the_pad_near_the_part_are_rescued_palm_first(barrett_spray: dict[str, Any]) -> None:
+    """Grasps whose pad ends off the trigger but within ``palm_first_near`` of it (the planned grasps with the palm
     moved 12 mm sideways) become functional grasps palm first, verified as the palm-first retries are; the others
     are untouched."""
-    c = barrett_remote
+    c = barrett_spray
     hand, params = c["hand"], dataclasses.replace(c["params"], holding_retries=0)
     # Move each palm 12 mm along a palm axis perpendicular to its approach axis.
     a = hand.palm_approach.numpy()
@@ -537,8 +541,8 @@ def test_grasps_with_the_pad_near_the_part_are_rescued_palm_first(barrett_remote
     offset = np.eye(4)
     offset[:3, 3] = -0.012 * side / np.linalg.norm(side)
     T_moved = c["grasps"].T_object_palm @ offset
-    plain = finish_barrett_remote(c, dataclasses.replace(params, palm_first_near=0.0), T_moved)
-    rescued = finish_barrett_remote(c, params, T_moved)
+    plain = finish_barrett_spray(c, dataclasses.replace(params, palm_first_near=0.0), T_moved)
+    rescued = finish_barrett_spray(c, params, T_moved)
     changed = np.any(rescued.T_object_palm != plain.T_object_palm, axis=(1, 2)) | np.any(
         rescued.joints != plain.joints, axis=1)
     off = ~plain.usable(params) & (plain.functional_distance <= params.palm_first_near)
