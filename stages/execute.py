@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
+import mujoco
 import numpy as np
 import torch
 
@@ -86,6 +87,12 @@ APPROACH_SAMPLES = 6
 #: APPROACH_AZIMUTHS azimuths each; the least tilted one whose approach clears the tool is taken.
 APPROACH_TILTS_DEG: tuple[float, ...] = (30.0, 60.0, 90.0)
 APPROACH_AZIMUTHS = 8
+#: Smallest gap between collision geoms of different fingers in the open hand and the preshape, m: the twin and a
+#: real hand keep finger-finger contacts on, and straightened fingers at the plan's spreads may cross.
+FINGER_CLEARANCE = 0.001
+#: Fractions of the way from the plan's to the rest spread tried (first first) for the holding fingers' non-closing
+#: DOF (abduction, thumb rotation) in the open hand and the preshape, until their fingers clear each other.
+SPREAD_BLENDS: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 @runtime_checkable
@@ -308,11 +315,41 @@ def press_offset(
     return np.linalg.pinv(K) @ (J.T @ (PRESS_FORCE_MARGIN * params.press_force * t_world))
 
 
+def finger_clearance(hand: HandModel, q: np.ndarray) -> float:
+    """Smallest distance (m; negative: they overlap) between collision geoms of different fingers at joints ``q``
+    (n,), by MuJoCo's geom distance on the hand's own model (the twin's geometry; pairs farther than 5 cm count as
+    5 cm)."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    for name, value in zip(hand.joint_names, np.asarray(q, dtype=np.float64), strict=True):
+        d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = value
+    mujoco.mj_kinematics(m, d)
+    moves = hand.tree.moves.detach().cpu().numpy()
+    finger_of_body = np.full(m.nbody, -1)
+    for f, name in enumerate(hand.finger_names):
+        finger_of_body[np.any(moves[:, hand.finger_joints[name]], axis=1)] = f
+    collides = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+    geoms = [g for g in range(m.ngeom) if finger_of_body[m.geom_bodyid[g]] >= 0 and collides[g]]
+    distmax = 0.05
+    best = distmax
+    for i, g1 in enumerate(geoms):
+        for g2 in geoms[i + 1 :]:
+            if finger_of_body[m.geom_bodyid[g1]] == finger_of_body[m.geom_bodyid[g2]]:
+                continue
+            if not (m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1]):
+                continue
+            best = min(best, mujoco.mj_geomDistance(m, d, g1, g2, distmax, None))
+    return float(best)
+
+
 def preshape_joints(hand: HandModel, q: np.ndarray, finger: str, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """The open hand of the pre-grasp and approach, and the preshape, for the grasp's joints ``q`` (n,).
 
     Returns ``q_open`` (n,): every closing DOF ``margin`` rad open of the plan (clamped to its limits), and
-    ``q_pre`` (n,): the holding fingers so, the functional finger as planned.
+    ``q_pre`` (n,): the holding fingers so, the functional finger as planned. The holding fingers' non-closing DOF
+    (spreads) stay as planned unless their straightened fingers would cross: then they move toward the rest
+    spread (0, clamped), by the first of :data:`SPREAD_BLENDS` that leaves :data:`FINGER_CLEARANCE` between the
+    fingers in both (:func:`finger_clearance`; the plan's spreads when none does).
     """
     C = hand.coupling.detach().cpu().numpy()
     offset = hand.joint_offset.detach().cpu().numpy()
@@ -323,7 +360,16 @@ def preshape_joints(hand: HandModel, q: np.ndarray, finger: str, margin: float) 
     holding = np.ones(hand.n_dof, dtype=bool)
     holding[own_dofs(hand, finger)] = False
     q_of = lambda dofs: offset + C @ np.clip(dofs, lo, hi)  # noqa: E731 - within the joint limits by construction
-    return q_of(a - margin * sign), q_of(a - np.where(holding, margin * sign, 0.0))
+    spread = holding & (sign == 0)
+    rest = np.clip(np.zeros(hand.n_dof), lo, hi)
+    first: tuple[np.ndarray, np.ndarray] | None = None
+    for blend in SPREAD_BLENDS if spread.any() else (0.0,):
+        b = np.where(spread, a + blend * (rest - a), a)
+        q_open, q_pre = q_of(b - margin * sign), q_of(b - np.where(holding, margin * sign, 0.0))
+        first = first or (q_open, q_pre)
+        if min(finger_clearance(hand, q_open), finger_clearance(hand, q_pre)) >= FINGER_CLEARANCE:
+            return q_open, q_pre
+    return first
 
 
 def approach_directions(hand: HandModel, T_object_palm: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from conftest import mujoco_finger_overlap
 from scipy.spatial.transform import Rotation
 
 from hardware import robot
@@ -130,3 +131,33 @@ def test_robot_command_line_errors_are_one_line(capsys: pytest.CaptureFixture[st
         assert exit_info.value.code == 2 and err.startswith("error: ") and "\n" not in err and words in err, (argv, err)
     robot.main(["--help"])
     assert "python -m hardware.robot +hand=<name>" in capsys.readouterr().out
+
+
+def test_the_open_hand_spreads_holding_fingers_apart_where_straight_ones_would_cross(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A drill grasp of the plan stage (Shadow Hand Lite, fingers apart at the plan by MuJoCo's contacts): opened
+    1 rad at the plan's spreads, two holding fingers cross (the twin's pre-grasp then stalls: a finger stopped on
+    another never reaches its target); the stage's open hand and preshape move the holding spreads toward rest
+    until no two fingers touch, keep the functional finger's joints as planned in the preshape and open every
+    closing DOF as before."""
+    hand = HandModel.load(compose(["+object=drill", "+hand=shadow"])["hand"]["metadata"])
+    q = np.array([-0.349, 0.82086, 0.12781, 0.12781, 0.04278, 0.7608, 0.69967, 0.69967, 0.14261, 0.97204, 0.75717,
+                  0.75717, -1.047, 0.0, 0.698, 1.571])
+    assert mujoco_finger_overlap(hand, q) == 0.0
+    q_open, q_pre = execute.preshape_joints(hand, q, "ff", 1.0)
+    with monkeypatch.context() as m:
+        m.setattr(execute, "SPREAD_BLENDS", (0.0,))
+        q_open_as_planned, _ = execute.preshape_joints(hand, q, "ff", 1.0)
+    assert mujoco_finger_overlap(hand, q_open_as_planned) > 0.001
+    assert mujoco_finger_overlap(hand, q_open) == 0.0 and mujoco_finger_overlap(hand, q_pre) == 0.0
+    assert execute.finger_clearance(hand, q_open) >= execute.FINGER_CLEARANCE
+    spreads = [hand.joint_names.index(j) for j in ("MFJ4", "RFJ4")]
+    assert (np.abs(q_open[spreads]) < np.abs(q[spreads])).all()
+    ff = hand.finger_joints["ff"]
+    np.testing.assert_allclose(q_pre[ff], q[ff], rtol=0, atol=1e-12)
+    flexion = [hand.joint_names.index(j) for j in ("MFJ3", "RFJ3", "FFJ3")]
+    np.testing.assert_allclose(q_open[flexion], np.maximum(q[flexion] - 1.0, -0.262), atol=1e-9)
+    # The clearance is MuJoCo's: where two fingers cross, minus the depth its contacts report.
+    assert execute.finger_clearance(hand, q_open_as_planned) == pytest.approx(
+        -mujoco_finger_overlap(hand, q_open_as_planned), abs=1e-6)
