@@ -2,13 +2,14 @@
 connects over Zenoh on loopback, and runs every phase (stages/execute.py, hardware/).
 
 Most grasps here are frozen, so that these tests do not depend on the planner; the last test runs the planner's
-own grasps (the spray and the drill with the Barrett) through plan, simulate and execute. The frozen ones:
+own grasps (the spray and the drill with the Barrett, the drill with the Shadow Hand Lite) through plan, simulate
+and execute. The frozen ones:
 
 - the drill's grasps with the Shadow Hand Lite (:data:`GRASPS`): palm poses and joints found once by wrapping the
   hand round the grip's axis at a given azimuth, height and sideways shift, moving the palm toward the axis until
   it is 2 mm off the surface and closing every finger by GraspIt's auto-grasp
   (:func:`stages.autograsp.close_fingers`), with the parameters picked by a search over that family (the plan
-  stage's drill grasps hold the barrel, and none passes the simulate stage's lift);
+  stage's drill grasps hold the rear housing, and few pass the simulate stage's lift);
 - the spray's grasps with the Barrett: two of the plan stage's own grasps (default config), frozen;
 - :func:`cylinder_grasp`: a power grasp of a cylinder lying under the palm, whose functional part
   is the patch under the functional finger's pad (the tool is built around the grasp).
@@ -370,22 +371,39 @@ def test_drill_and_spray_are_lifted_and_pressed_with_the_grasp_the_simulation_pa
     assert result.outcome == "succeeded"
 
 
-@pytest.mark.parametrize("obj_name", ["spray", "drill"])
-def test_the_planners_own_grasp_is_lifted_and_pressed(obj_name: str, cache: Path, tmp_path: Path) -> None:
-    """``python -m pipeline +object=<spray|drill> +hand=barrett stages=[execute]`` at the default config: the plan
-    stage's grasps, the simulate stage's verdicts, and on the twin the grasp the stage picks (one that passed
-    simulation, approached without hitting the tool) lifts the tool and pulls its trigger (up to TRIES executions of
-    the same plan: the twin runs in real time). Measured: the spray lifted 9.9 cm and pressed 10.9-11.1 N in 2 of 2
-    runs, the 1.03 kg drill 9.2-9.3 cm and 8.5 N in 3 of 3."""
+#: The planner's own grasps (see the test): object, hand, overrides, and whether the grasp the stage picks passed every
+#: simulate check (else only its lift and press). The drill with the Shadow Hand Lite needs 5 attempts: of the 25
+#: grasps of seed 0 one lifts and presses in the simulate stage (attempt 4's rank 0, the palm on the rear housing, the
+#: thumb under it, the index pad on the trigger; it fails the 4 N disturbance), of seed 1 one passes every check, of
+#: seeds 2 and 3 none (the plan and simulate stages at plan.attempts=5, seeds 0-3).
+PLANNED: dict[str, tuple[str, str, list[str], bool]] = {
+    "spray_barrett": ("spray", "barrett", [], True),
+    "drill_barrett": ("drill", "barrett", [], True),
+    "drill_shadow": ("drill", "shadow", ["plan.attempts=5"], False),
+}
+
+
+@pytest.mark.parametrize("case", list(PLANNED))
+def test_the_planners_own_grasp_is_lifted_and_pressed(case: str, cache: Path, tmp_path: Path) -> None:
+    """``python -m pipeline +object=<spray|drill> +hand=<barrett|shadow> stages=[execute]`` at the default config
+    (the drill with the Shadow Hand Lite at plan.attempts=5): the plan stage's grasps, the simulate stage's verdicts,
+    and on the twin the grasp the stage picks (one that passed simulation, or its lift and press, approached without
+    hitting the tool) lifts the tool and pulls its trigger (up to TRIES executions of the same plan: the twin runs in
+    real time). Measured: the spray lifted 9.9 cm and pressed 10.9-11.1 N in 2 of 2 runs, the 1.03 kg drill 9.2-9.3
+    cm and 8.5 N in 3 of 3 (Barrett); with the Shadow Hand Lite the drill 9.4-9.7 cm and 7.4-15.6 N in 7 of 8
+    (the other aborted in the approach)."""
+    obj_name, hand_name, overrides, passes_all = PLANNED[case]
     (tmp_path / "coacd").symlink_to(cache, target_is_directory=True)  # the stage's decompositions, beside the store
-    args = [f"+object={obj_name}", "+hand=barrett", "stages=[execute]", f"store.path={tmp_path / 'store'}",
-            "outputs.figures=false", "outputs.recording=false", "outputs.animation=false"]
+    args = [f"+object={obj_name}", f"+hand={hand_name}", "stages=[execute]", f"store.path={tmp_path / 'store'}",
+            "outputs.figures=false", "outputs.recording=false", "outputs.animation=false", *overrides]
     tries = []
     for i in range(TRIES):
         result, _ = run_pipeline_in_process(args, tmp_path / f"run{i}")
         done, sim = result.artifacts["execute"], result.artifacts["simulate"]
         tries.append(done.summary())
-        assert sim.passed[done.grasp_index], done.summary()
+        chosen = done.grasp_index
+        assert sim.lift_ok[chosen] and sim.press_ok[chosen], done.summary()
+        assert sim.passed[chosen] or not passes_all, done.summary()
         if done.outcome == "succeeded":
             break
     assert done.outcome == "succeeded" and done.lifted and done.pressed, tries
