@@ -53,6 +53,7 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -315,6 +316,22 @@ def press_offset(
     return np.linalg.pinv(K) @ (J.T @ (PRESS_FORCE_MARGIN * params.press_force * t_world))
 
 
+@cache
+def _finger_geom_pairs(hand: HandModel) -> tuple[tuple[int, int], ...]:
+    """Pairs of the hand's MJCF geoms on different fingers that MuJoCo's collision filter lets touch."""
+    m = hand.mj_model
+    finger_of_body = np.full(m.nbody, -1)
+    finger_of_body[: hand.tree.n_bodies] = hand.body_fingers().detach().cpu().numpy()
+    on_finger = [g for g in range(m.ngeom) if finger_of_body[m.geom_bodyid[g]] >= 0]
+    return tuple(
+        (g1, g2)
+        for i, g1 in enumerate(on_finger)
+        for g2 in on_finger[i + 1 :]
+        if finger_of_body[m.geom_bodyid[g1]] != finger_of_body[m.geom_bodyid[g2]]
+        and (m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1])
+    )
+
+
 def finger_clearance(hand: HandModel, q: np.ndarray) -> float:
     """Smallest distance (m; negative: they overlap) between collision geoms of different fingers at joints ``q``
     (n,), by MuJoCo's geom distance on the hand's own model (the twin's geometry; pairs farther than 5 cm count as
@@ -324,22 +341,9 @@ def finger_clearance(hand: HandModel, q: np.ndarray) -> float:
     for name, value in zip(hand.joint_names, np.asarray(q, dtype=np.float64), strict=True):
         d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = value
     mujoco.mj_kinematics(m, d)
-    moves = hand.tree.moves.detach().cpu().numpy()
-    finger_of_body = np.full(m.nbody, -1)
-    for f, name in enumerate(hand.finger_names):
-        finger_of_body[np.any(moves[:, hand.finger_joints[name]], axis=1)] = f
-    collides = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
-    geoms = [g for g in range(m.ngeom) if finger_of_body[m.geom_bodyid[g]] >= 0 and collides[g]]
     distmax = 0.05
-    best = distmax
-    for i, g1 in enumerate(geoms):
-        for g2 in geoms[i + 1 :]:
-            if finger_of_body[m.geom_bodyid[g1]] == finger_of_body[m.geom_bodyid[g2]]:
-                continue
-            if not (m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1]):
-                continue
-            best = min(best, mujoco.mj_geomDistance(m, d, g1, g2, distmax, None))
-    return float(best)
+    return float(min((mujoco.mj_geomDistance(m, d, g1, g2, distmax, None) for g1, g2 in _finger_geom_pairs(hand)),
+                     default=distmax))
 
 
 def preshape_joints(hand: HandModel, q: np.ndarray, finger: str, margin: float) -> tuple[np.ndarray, np.ndarray]:
@@ -392,6 +396,7 @@ def approach_directions(hand: HandModel, T_object_palm: np.ndarray) -> np.ndarra
 def approach_penetration(
     hand: HandModel, obj: ObjectModel, T_object_palm: np.ndarray, q: np.ndarray, finger: str, margin: float,
     pre_grasp_offset: float, direction: np.ndarray | None = None,
+    preshape: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> float:
     """Deepest penetration (m; <= 0: clear) of the hand's collision spheres into the tool on the way to a grasp.
 
@@ -400,9 +405,9 @@ def approach_penetration(
     (object frame; None: the palm's approach axis) to the grasp pose ``T_object_palm`` (4, 4)) and of the
     preshape at the grasp pose (the functional finger from open to planned), against the exact mesh distance.
     The twin and a real hand keep contacts on there, so a hand that collides on the way knocks the tool before
-    it closes.
+    it closes. ``preshape``: :func:`preshape_joints` of these arguments, if the caller has it.
     """
-    q_open, q_pre = preshape_joints(hand, q, finger, margin)
+    q_open, q_pre = preshape_joints(hand, q, finger, margin) if preshape is None else preshape
     T = np.asarray(T_object_palm, dtype=np.float64)
     approach = approach_directions(hand, T)[0] if direction is None else np.asarray(direction, dtype=np.float64)
     s = np.linspace(0.0, 1.0, APPROACH_SAMPLES)
@@ -433,11 +438,14 @@ def approach_margin(
     :data:`OPEN_MARGIN_FRACTIONS` x ``params.open_margin``, whose penetration (:func:`approach_penetration`) is
     at most :data:`APPROACH_CLEARANCE`; else the configured margin along the palm's axis, direction None."""
     first = None
+    shapes: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # the open hand per margin, the same for every direction
     for direction in approach_directions(hand, T_object_palm):
         for fraction in OPEN_MARGIN_FRACTIONS:
             margin = fraction * params.open_margin
+            if margin not in shapes:
+                shapes[margin] = preshape_joints(hand, q, finger, margin)
             depth = approach_penetration(hand, obj, T_object_palm, q, finger, margin, params.pre_grasp_offset,
-                                         direction)
+                                         direction, shapes[margin])
             first = depth if first is None else first
             if depth <= APPROACH_CLEARANCE:
                 return Approach(margin, direction, depth)

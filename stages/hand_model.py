@@ -200,12 +200,7 @@ class HandModel:
         self.contact_body = torch.as_tensor(body, dtype=torch.long, device=self.device)
         self.contact_point = t(np.concatenate([derived.point, np.asarray(pad_point)]))
         self.contact_normal = t(np.concatenate([derived.normal, np.asarray(pad_normal)]))
-        finger_of_body = np.full(tree.n_bodies, -1)
-        for f, name in enumerate(self.finger_names):
-            for b in range(tree.n_bodies):
-                if any(bool(tree.moves[b, j]) for j in self.finger_joints[name]):
-                    finger_of_body[b] = f
-        self.contact_finger = torch.as_tensor(finger_of_body[body], dtype=torch.long, device=self.device)
+        self.contact_finger = self.body_fingers()[torch.as_tensor(body, dtype=torch.long, device=self.device)]
         self.contact_is_pad = torch.zeros(len(body), dtype=torch.bool, device=self.device)
         self.contact_is_pad[len(derived.body):] = True
 
@@ -324,13 +319,16 @@ class HandModel:
         poses = self.forward(q, T_world_palm)
         return poses.transform_points(self.sphere_body, self.sphere_center)
 
+    def body_fingers(self) -> torch.Tensor:
+        """Finger index (n_bodies,) of each body: the finger whose joints move it (-1: the palm and the root)."""
+        finger_of_body = torch.full((self.tree.n_bodies,), -1, dtype=torch.long, device=self.device)
+        for f, name in enumerate(self.finger_names):
+            finger_of_body[self.tree.moves[:, self.finger_joints[name]].any(dim=1)] = f
+        return finger_of_body
+
     def sphere_fingers(self) -> torch.Tensor:
         """Finger index (n_spheres,) of each collision sphere: the finger whose joints move its body (-1: palm)."""
-        finger_of_sphere = torch.full((len(self.sphere_body),), -1, dtype=torch.long, device=self.device)
-        for f, name in enumerate(self.finger_names):
-            moved = self.tree.moves[:, self.finger_joints[name]].any(dim=1)  # (n_bodies,)
-            finger_of_sphere[moved[self.sphere_body]] = f
-        return finger_of_sphere
+        return self.body_fingers()[self.sphere_body]
 
     def self_collision_spheres(self) -> torch.Tensor:
         """Indices (S,) of the spheres checked finger against finger: every :data:`SELF_COLLISION_STRIDE`-th of
