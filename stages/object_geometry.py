@@ -142,6 +142,14 @@ class SDFGrid:
         self.spacing = float(spacing)
         self.shape = torch.as_tensor(self.values.shape, device=self.device)
         self.upper = self.origin + self.spacing * (self.shape.to(dtype) - 1)
+        # The 8 corners of a cell as offsets into the flattened grid, in the order (x, y, z) bits.
+        nx, ny, nz = self.values.shape
+        self._flat = self.values.reshape(-1)
+        self._strides = torch.tensor([ny * nz, nz, 1], dtype=torch.long, device=self.device)
+        self._corners = torch.tensor(
+            [a * ny * nz + b * nz + c for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=torch.long,
+            device=self.device,
+        )
 
     def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance (...,) and its gradient (..., 3) at points ``x`` (..., 3), metres."""
@@ -151,9 +159,9 @@ class SDFGrid:
         i0 = torch.clamp(torch.floor(u).long(), min=torch.zeros(3, dtype=torch.long, device=self.device),
                          max=self.shape - 2)
         f = u - i0.to(self.dtype)  # (..., 3) in [0, 1]
-        v = self.values
-        ix, iy, iz = i0.unbind(-1)
-        c = [[[v[ix + a, iy + b, iz + cc] for cc in (0, 1)] for b in (0, 1)] for a in (0, 1)]
+        # One gather of the cell's 8 corners (faster than 8 three-axis advanced indexings).
+        corner = self._flat[((i0 * self._strides).sum(-1)).unsqueeze(-1) + self._corners].unbind(-1)
+        c = [[[corner[4 * a + 2 * b + cc] for cc in (0, 1)] for b in (0, 1)] for a in (0, 1)]
         fx, fy, fz = f.unbind(-1)
         # Interpolate along z, then y, then x, keeping partial derivatives.
         c00 = c[0][0][0] + fz * (c[0][0][1] - c[0][0][0])

@@ -64,6 +64,23 @@ def test_grid_gradient_is_the_interpolants_derivative(sphere_grid: SDFGrid) -> N
     torch.testing.assert_close(g, fd, atol=1e-5, rtol=1e-5)
 
 
+def test_grid_interpolation_matches_scipys_trilinear_interpolant() -> None:
+    """Inside the grid the distance is the trilinear interpolant of the grid values: scipy's
+    RegularGridInterpolator on an anisotropic grid of random values (every corner of a cell matters,
+    cells at the grid's last index included)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    rng = np.random.default_rng(3)
+    shape, spacing, origin = (7, 5, 9), 0.01, np.array([-0.02, 0.03, 0.1])
+    values = rng.normal(size=shape)
+    grid = SDFGrid(values, origin, spacing)
+    axes = [origin[i] + spacing * np.arange(shape[i]) for i in range(3)]
+    x = origin + rng.uniform(0.0, 1.0, size=(4000, 3)) * spacing * (np.array(shape) - 1)
+    x[:10] = origin + spacing * (np.array(shape) - 1)  # the far corner, on the last grid point
+    d, _ = grid(torch.tensor(x))
+    np.testing.assert_allclose(d.numpy(), RegularGridInterpolator(axes, values)(x), rtol=0, atol=1e-12)
+
+
 def test_outside_the_grid_distance_keeps_growing(sphere_grid: SDFGrid) -> None:
     x = torch.tensor([[0.5, 0.0, 0.0], [0.0, -0.3, 0.2]], dtype=torch.float64)
     d, g = sphere_grid(x)
