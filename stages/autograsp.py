@@ -231,9 +231,11 @@ def close_fingers(
     T = T_object_palm.to(device=dev, dtype=dt)
     a0 = hand.dofs_from_joints(q0)  # (B, n_dof)
 
-    def joints(a: torch.Tensor) -> torch.Tensor:
+    def joints(a: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         # Only the change of DOF is mapped back, so joints that no closing DOF drives stay bit-exact.
-        return q0 + (a - a0) @ hand.coupling.T
+        if rows is None:
+            return q0 + (a - a0) @ hand.coupling.T
+        return q0[rows] + (a - a0[rows]) @ hand.coupling.T
 
     # Only spheres that closing moves are queried (the palm's are most of them and never move).
     masks_all, dof_masks_all = masks, dof_masks  # (F, n_spheres), (K, n_spheres)
@@ -255,13 +257,13 @@ def close_fingers(
         moved_of_finger = masks_all[:, own][:, own_moved]  # (F, M)
 
     def gaps(
-        a: torch.Tensor, others: torch.Tensor | None = None
+        a: torch.Tensor, T: torch.Tensor, others: torch.Tensor | None = None, rows: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Per-finger gap (B, F) and per-closing-DOF gap (B, K): min over the spheres they move of SDF distance
         minus radius, metres, and with self-collision of the distance to other fingers' spheres minus both
-        radii, at ``a`` and (conservatively, whichever of the two others end at) at ``others`` (B, S2, 3);
-        and the self-collision spheres at ``a`` (None without self-collision)."""
-        poses = hand.forward(joints(a), T)
+        radii, at ``a`` (palm poses ``T``) and (conservatively, whichever of the two others end at) at
+        ``others`` (B, S2, 3); and the self-collision spheres at ``a`` (None without self-collision)."""
+        poses = hand.forward(joints(a, rows), T)
         d, _ = sdf(poses.transform_points(body, center))
         clearance = (d - radius).unsqueeze(1)  # (B, 1, S)
         per_finger = torch.where(masks, clearance, torch.inf).amin(dim=-1)
@@ -313,7 +315,7 @@ def close_fingers(
     taken = torch.zeros(B, n_fingers, dtype=torch.long, device=dev)
     c_now = None  # the self-collision spheres at ``a`` (with self_collision)
     if bool(moving.any()):
-        g_f, g_k, c_now = gaps(a)
+        g_f, g_k, c_now = gaps(a, T)
         touched = moving & (g_f <= touch)
         moving_k &= (stop_gap(g_f, g_k) > touch) & left_k(a)
         moving = finger_any(moving_k)
@@ -328,7 +330,17 @@ def close_fingers(
         delta = direction * torch.minimum(remaining(a), torch.tensor(step, dtype=dt, device=dev))  # (B, F, n_dof)
         delta = delta * dof_vector(moving_k).unsqueeze(1)
         trial = torch.where(moving, fraction, 0.0)
-        g_f_new, g_k_new, c_new = gaps(_advance(a, delta, trial), c_now)
+        a_trial = _advance(a, delta, trial)
+        # Only grasps with a finger still moving are queried: closing ends with a long tail of few movers.
+        active = moving.any(dim=1)
+        if bool(active.all()):
+            g_f_new, g_k_new, c_new = gaps(a_trial, T, c_now)
+        else:
+            rows_on = torch.nonzero(active).flatten()
+            g_f_on, g_k_on, c_on = gaps(a_trial[rows_on], T[rows_on], None if c_now is None else c_now[rows_on],
+                                        rows_on)
+            g_f_new, g_k_new = g_f.index_copy(0, rows_on, g_f_on), g_k.index_copy(0, rows_on, g_k_on)
+            c_new = None if c_now is None else c_now.index_copy(0, rows_on, c_on)
         ok = moving & (g_f_new >= -touch)
         over = moving & ~ok
         a = _advance(a, delta, torch.where(ok, trial, 0.0))
