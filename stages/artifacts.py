@@ -344,7 +344,8 @@ class Grasps:
 
     STAGE: ClassVar[str] = "plan"
     # 2: closing stops on other fingers, and fingers crossing each other count as penetration.
-    SCHEMA_VERSION: ClassVar[int] = 2
+    # 3: finger-against-finger overlap as direct distances (not |a|^2 + |b|^2 - 2 a.b), which rounds differently.
+    SCHEMA_VERSION: ClassVar[int] = 3
 
     T_object_palm: np.ndarray
     joints: np.ndarray

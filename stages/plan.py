@@ -489,10 +489,17 @@ class Collider:
         finger_of_sphere = hand.sphere_fingers()
         self.finger_of_sphere = finger_of_sphere
         self.finger_spheres = hand.self_collision_spheres()
+        # Finger against finger in blocks: each finger's self-collision spheres (padded to one count by
+        # repeating its last, which leaves every maximum), and each pair of fingers once.
         fs = finger_of_sphere[self.finger_spheres]
-        self.cross = (fs.unsqueeze(0) != fs.unsqueeze(1)) if self_collision and len(fs) else None
-        r = self.radius[self.finger_spheres]
-        self.radius_sum = r.unsqueeze(0) + r.unsqueeze(1)
+        groups = [self.finger_spheres[fs == f] for f in torch.unique(fs).tolist()]
+        self.pairs = None
+        if self_collision and len(groups) > 1:
+            n = max(len(g) for g in groups)
+            self.blocks = torch.stack([torch.cat([g, g[-1:].expand(n - len(g))]) for g in groups])  # (F, n)
+            self.pairs = torch.triu_indices(len(groups), len(groups), offset=1, device=dev)  # (2, P)
+            r = self.radius[self.blocks]
+            self.radius_sum = r[self.pairs[0]].unsqueeze(-1) + r[self.pairs[1]].unsqueeze(-2)  # (P, n, n)
         self.hand = hand
 
     def distance(self, x: torch.Tensor) -> torch.Tensor:
@@ -509,14 +516,15 @@ class Collider:
 
     def self_overlap(self, poses: BodyPoses) -> torch.Tensor:
         """Deepest overlap (B,) of spheres of different fingers, metres (<= 0: free); 0 when off."""
-        if self.cross is None:
-            return torch.zeros(poses.p.shape[0], dtype=poses.p.dtype, device=poses.p.device)
-        s = self.finger_spheres
-        c = poses.transform_points(self.hand.sphere_body[s], self.hand.sphere_center[s])
-        sq = (c * c).sum(-1)
-        d2 = sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * (c @ c.transpose(-1, -2))
-        gap = torch.sqrt(d2.clamp_min(0.0)) - self.radius_sum
-        return torch.where(self.cross, -gap, torch.full_like(gap, -math.inf)).amax(dim=(-1, -2))
+        B = poses.p.shape[0]
+        if self.pairs is None:
+            return torch.zeros(B, dtype=poses.p.dtype, device=poses.p.device)
+        F, n = self.blocks.shape
+        s = self.blocks.flatten()
+        c = poses.transform_points(self.hand.sphere_body[s], self.hand.sphere_center[s]).view(B, F, n, 3)
+        a, b = c[:, self.pairs[0]].reshape(-1, n, 3), c[:, self.pairs[1]].reshape(-1, n, 3)
+        d = torch.cdist(a, b).view(B, -1, n, n)
+        return (self.radius_sum - d).amax(dim=(-3, -2, -1))
 
 
 @dataclass(frozen=True)

@@ -221,6 +221,25 @@ def test_self_collision_between_fingers() -> None:
     assert energy_terms[0] <= 0 < energy_terms[1]
 
 
+@pytest.mark.parametrize("name", ["shadow", "barrett"])
+def test_self_overlap_is_the_deepest_overlap_of_the_checked_spheres(name: str) -> None:
+    """At 64 random configurations the finger-against-finger overlap equals brute force over every pair of the
+    checked spheres (hand.self_collision_spheres) that lie on different fingers."""
+    hand = hand_of(name)
+    gen = torch.Generator().manual_seed(0)
+    a = hand.a_lower + (hand.a_upper - hand.a_lower) * torch.rand(64, hand.n_dof, generator=gen, dtype=f64)
+    q = hand.joints_from_dofs(a)
+    poses = hand.forward(q, torch.eye(4, dtype=f64).expand(64, 4, 4))
+    overlap = plan.Collider(hand, sample_free_space(), self_collision=True).self_overlap(poses)
+    s = hand.self_collision_spheres()
+    centers, r, fingers = hand.spheres(q)[:, s], hand.sphere_radius[s], hand.sphere_fingers()[s]
+    depth = (r[:, None] + r[None, :]) - torch.cdist(centers, centers)
+    brute = torch.where(fingers[:, None] != fingers[None, :], depth, -torch.inf).amax(dim=(-2, -1))
+    torch.testing.assert_close(overlap, brute, rtol=0, atol=1e-12)
+    assert 0 < int((brute > 0).sum()) < 64  # random hands: some with fingers crossed, some apart
+    assert not bool(plan.Collider(hand, sample_free_space(), self_collision=False).self_overlap(poses).any())
+
+
 def sample_free_space() -> Any:
     """A sample-stage artifact of a tiny far-away object (the SDF grid is unused by self-collision)."""
     from stages.artifacts import ApproachSamples
