@@ -13,6 +13,7 @@ Every function accepts any leading batch shape ``(...)``.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import mujoco
@@ -20,6 +21,11 @@ import numpy as np
 import torch
 
 from stages.errors import HandSpecError
+
+#: Batches of up to this many states turn their hinges by 3 x 3 products (:meth:`KinematicTree._joint_rotations`),
+#: larger ones by turning two columns per axis-aligned hinge: the measured crossover on the project's 2-core
+#: CPU machines lies between 512 and 1024 states (Shadow Hand Lite, float32 and float64).
+MATMUL_BATCH = 512
 
 
 def quat_to_matrix_np(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -185,8 +191,9 @@ class KinematicTree:
         Rs: list[torch.Tensor] = [R0]
         ps: list[torch.Tensor] = [p0]
         joints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        turns = self._joint_rotations(q, range(self.n_joints))
         for b in range(1, self.n_bodies):
-            R, p = self._advance(Rs[self.parent[b]], ps[self.parent[b]], b, q, joints)
+            R, p = self._advance(Rs[self.parent[b]], ps[self.parent[b]], b, q, joints, turns)
             Rs.append(R)
             ps.append(p)
         if self.n_joints:
@@ -207,6 +214,24 @@ class KinematicTree:
         T_world_root = T_world_root.to(dtype=self.dtype, device=self.device)
         return T_world_root[..., :3, :3].expand(*batch, 3, 3), T_world_root[..., :3, 3].expand(*batch, 3)
 
+    def _joint_rotations(self, q: torch.Tensor, joints: Iterable[int]) -> dict[int, torch.Tensor] | None:
+        """Each hinge's rotation (..., 3, 3) among ``joints``, all in one batched Rodrigues step, or None.
+
+        Small batches are bound by per-operation overhead: one ``I + sin K + (1 - cos) K^2`` over all the
+        joints, then one product per joint, costs a few operations where turning two columns of R per
+        joint costs a dozen (Shadow forward kinematics of 72 states 1.8x faster). From
+        ``MATMUL_BATCH`` states on, the 3 x 3 products cost more than the column turns (None: those).
+        """
+        if q.shape[:-1].numel() > MATMUL_BATCH:
+            return None
+        hinges = [j for j in joints if self.is_hinge[j]]
+        if not hinges:
+            return {}
+        idx = torch.as_tensor(hinges, device=self.device)
+        angle = q.index_select(-1, idx)[..., None, None]
+        R = self._eye + torch.sin(angle) * self._K[idx] + (1 - torch.cos(angle)) * self._K2[idx]
+        return {j: R[..., k, :, :] for k, j in enumerate(hinges)}
+
     def _advance(
         self,
         R: torch.Tensor,
@@ -214,10 +239,12 @@ class KinematicTree:
         b: int,
         q: torch.Tensor,
         joints: dict[int, tuple[torch.Tensor, torch.Tensor]],
+        turns: dict[int, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Pose of body ``b`` from its parent's pose (R, p): fixed offset, then its joints in order.
 
-        ``q`` is measured from qpos0; each joint's world axis and anchor go into ``joints``.
+        ``q`` is measured from qpos0; each joint's world axis and anchor go into ``joints``. ``turns``:
+        the hinges' rotations from :meth:`_joint_rotations` (None: turned here from ``q``).
         """
         # Zero offsets and identity rotations (most bodies and joint anchors) skip their products.
         if self._has_offset[b]:
@@ -231,7 +258,9 @@ class KinematicTree:
             if self.is_hinge[j]:
                 # Rotation about the joint axis through the anchor.
                 cols = self._axis_cols[j]
-                if cols is None:
+                if turns is not None:
+                    R = R @ turns[j]
+                elif cols is None:
                     angle = q[..., j, None, None]
                     R = R @ (self._eye + torch.sin(angle) * self._K[j] + (1 - torch.cos(angle)) * self._K2[j])
                 else:
@@ -274,8 +303,10 @@ class KinematicTree:
         q = q.to(dtype=self.dtype, device=self.device) - self.qpos0
         R, p = self._root_frame(q.shape[:-1], T_world_root)
         joints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        for b in self.ancestors(body):
-            R, p = self._advance(R, p, b, q, joints)
+        path = self.ancestors(body)
+        turns = self._joint_rotations(q, [j for b in path for j in self.body_joints[b]])
+        for b in path:
+            R, p = self._advance(R, p, b, q, joints, turns)
         return R, p, joints
 
     def point_jacobian(

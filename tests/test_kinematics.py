@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.config import PROJECT_ROOT
 from stages.hand_model import HandModel
-from stages.kinematics import axis_angle_matrix
+from stages.kinematics import MATMUL_BATCH, axis_angle_matrix
 
 HANDS = {
     "shadow_lite": PROJECT_ROOT / "data/hands/shadow_lite/grasp.yaml",
@@ -169,6 +169,41 @@ GENERAL_MJCF = """
   </worldbody>
 </mujoco>
 """
+
+
+@pytest.mark.parametrize("n", [3, MATMUL_BATCH + 1])
+def test_both_hinge_paths_match_mujoco(hand: HandModel, n: int) -> None:
+    """Small batches turn hinges by batched 3 x 3 products, larger ones by column turns: both are MuJoCo's."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    q = random_q(hand, n, seed=3)
+    poses = hand.forward(torch.tensor(q))
+    body = m.nbody - 1
+    R_body, p_body, _ = hand.tree.forward_body(torch.tensor(q), body)
+    for i in range(0, n, max(1, n // 25)):
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(poses.p[i].numpy(), d.xpos, atol=1e-9)
+        np.testing.assert_allclose(poses.R[i].numpy(), d.xmat.reshape(-1, 3, 3), atol=1e-9)
+        np.testing.assert_allclose(p_body[i].numpy(), d.xpos[body], atol=1e-9)
+        np.testing.assert_allclose(R_body[i].numpy(), d.xmat[body].reshape(3, 3), atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, MATMUL_BATCH + 1])
+def test_general_mjcf_batches_match_mujoco(n: int) -> None:
+    """Off-axis hinges, anchors, a slide and a ref angle through both hinge paths (batch sizes)."""
+    from stages.kinematics import KinematicTree
+
+    m = mujoco.MjModel.from_xml_string(GENERAL_MJCF)
+    d = mujoco.MjData(m)
+    tree = KinematicTree(m)
+    q = np.random.default_rng(8).uniform(m.jnt_range[:, 0], m.jnt_range[:, 1], size=(n, m.njnt))
+    poses = tree.forward(torch.tensor(q))
+    for i in range(0, n, max(1, n // 25)):
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(poses.p[i].numpy(), d.xpos, atol=1e-12)
+        np.testing.assert_allclose(poses.R[i].numpy(), d.xmat.reshape(-1, 3, 3), atol=1e-12)
 
 
 def test_general_mjcf_offsets_anchors_slides_and_refs_match_mujoco() -> None:
