@@ -1,7 +1,7 @@
 """Benchmark of the plan stage: time per attempt and consistency, default batched setting vs the paper's.
 
 Per object-hand (upstream stages through the pipeline's cache, store ``--store``), runs the
-planner directly (no cache):
+planner directly (no cache), with fixed attempts (``extra_attempts`` 0):
 
 - default: one attempt alone (its wall time), then ``--attempts`` attempts batched (wall time
   per attempt and the attempts that found a functional grasp);
@@ -71,7 +71,8 @@ def measure(pair: str, settings: Settings) -> str:
     obj, hand = load_object(cfg["object"]), HandModel.load(cfg["hand"]["metadata"])
     finger = resolve_functional_finger(hand, obj)
     inputs = {"args": (art["sample"], art["reach"], art["cluster"], obj, hand, finger)}
-    base = plan.PlanParams.from_config(cfg["plan"])
+    # Fixed attempts: the extra attempts a default run adds after a failed first one are not timed here.
+    base = dataclasses.replace(plan.PlanParams.from_config(cfg["plan"]), extra_attempts=0)
     t1, _ = timed(dataclasses.replace(base, attempts=1), inputs, seed=0)
     tb, g = timed(dataclasses.replace(base, attempts=settings.attempts), inputs, seed=1)
     paper_t = paper_c = "-"

@@ -55,6 +55,7 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
                             # compress the same temperature span (stride 70000/steps)
   chains: 24                # chains per attempt, advanced together (GraspIt: 1)
   attempts: 1               # planner attempts, batched; each returns best_k grasps
+  extra_attempts: 4         # none of them functional: this many more, batched, once (0: off; Table I uses 0)
   best_k: 5                 # distinct grasps returned per attempt
   finish_k: 8               # distinct best states finished (auto-grasp, metrics) per attempt, >= best_k
   rank: verified            # verified: the attempt's functional grasps first; energy: lowest energy after closing (paper)

@@ -3,7 +3,8 @@ for every shipped object x hand.
 
 For each shipped object and each hand, runs the pipeline up to the plan stage through the
 cache (the store ``outputs/store`` unless ``store.path=`` is given) with ``plan.attempts``
-attempts (default 5, as the paper), and counts the attempts whose result is a functional
+attempts (default 5, as the paper; ``plan.extra_attempts=0``, so a pair's attempts are exactly
+those), and counts the attempts whose result is a functional
 grasp (:mod:`stages.plan`: pad on the functional part, penetration within the limit, holding
 contacts in force closure). Pairs the hand cannot do (no reachable palm placement, or no
 finger that can be functional) get "-" with the reason, as the paper's Barrett on object g.
@@ -166,7 +167,7 @@ class Pair:
 
 def pair_args(obj: str, hand: str, attempts: int, overrides: Sequence[str]) -> list[str]:
     """The config overrides of one pair's run to the plan stage."""
-    return [f"+object={obj}", f"+hand={hand}", "stages=[plan]", f"plan.attempts={attempts}",
+    return [f"+object={obj}", f"+hand={hand}", "stages=[plan]", f"plan.attempts={attempts}", "plan.extra_attempts=0",
             "outputs.figures=false", "outputs.recording=false", *overrides]
 
 

@@ -59,12 +59,13 @@ def run_table(records: Sequence[dict[str, Any]]) -> str:
             times.append("-" if st is None else f"{st['seconds']:.2f}" + (" c" if st["status"] == "cached" else ""))
         frac = _metric(r, "reach", "reachable_fraction")
         ok, n = _metric(r, "plan", "functional_attempts"), _metric(r, "plan", "attempts")
+        extra = _metric(r, "plan", "extra_attempts")
         spa = _metric(r, "plan", "seconds_per_attempt")
         passed, simulated = _metric(r, "simulate", "passed"), _metric(r, "simulate", "simulated")
         rows.append([
             r.get("object", "-"), r.get("hand") or "-", *times,
             "-" if frac is None else f"{100 * frac:.1f} %",
-            "-" if ok is None else f"{ok}/{n}",
+            "-" if ok is None else f"{ok}/{n}" + (f" ({extra} extra)" if extra else ""),
             "-" if spa is None else f"{spa:.2f}",
             "-" if passed is None else f"{passed}/{simulated}",
         ])
@@ -116,7 +117,9 @@ def results_markdown(sweep: Path | None, consistency: Path | None, benches: Sequ
             "### Every object x hand, end to end",
             f"From `{sweep}` ({machine_line(records)}). Seconds per stage as the run measured them (`c`: read "
             "from the store); reachable: the reach stage's reachable fraction; functional attempts: planner "
-            "attempts whose best grasp is a functional grasp; pass simulation: planned grasps passing lift, "
+            "attempts whose best grasp is a functional grasp (\"extra\": attempts run after the first found "
+            "none, `plan.extra_attempts`); s / attempt: plan seconds over all attempts; pass simulation: "
+            "planned grasps passing lift, "
             "press and the six 4 N disturbances, of those simulated.",
             run_table(records),
         ]

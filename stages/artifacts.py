@@ -335,6 +335,8 @@ class Grasps:
         finger, object_name, object_hash, hand_name: what was planned.
         weights: the energy weights {alpha, beta, gamma} used.
         attempts, chains, steps (GraspIt step count), legal_steps (per chain): the run's size.
+            extra_attempts: how many of the attempts ran after the first ones found no functional grasp
+            (the last ones; 0: none ran).
         seeded: chains started at the reach stage's placements. free_functional_finger: the
             functional finger's DOF were search variables.
         legal_fraction: share of evaluated neighbours that were collision-free.
@@ -345,7 +347,8 @@ class Grasps:
     STAGE: ClassVar[str] = "plan"
     # 2: closing stops on other fingers, and fingers crossing each other count as penetration.
     # 3: finger-against-finger overlap as direct distances (not |a|^2 + |b|^2 - 2 a.b), which rounds differently.
-    SCHEMA_VERSION: ClassVar[int] = 3
+    # 4: extra_attempts (after a failed first batch); hinge rotations of small batches by batched products.
+    SCHEMA_VERSION: ClassVar[int] = 4
 
     T_object_palm: np.ndarray
     joints: np.ndarray
@@ -383,6 +386,7 @@ class Grasps:
     hand_name: str
     weights: dict[str, float]
     attempts: int
+    extra_attempts: int
     chains: int
     steps: int
     legal_steps: int
@@ -398,6 +402,7 @@ class Grasps:
         return {
             "functional_attempts": int(np.asarray(self.attempt_success, dtype=bool).sum()),
             "attempts": int(self.attempts),
+            "extra_attempts": int(self.extra_attempts),
             "seconds_per_attempt": float(self.seconds_per_attempt),
             "best_energy": float(self.energy[i]),
         }
@@ -424,8 +429,10 @@ class Grasps:
     def summary(self) -> str:
         """Attempts that found a functional grasp, and the shown grasp's energies and metrics."""
         n_ok = int(np.asarray(self.attempt_success).sum())
+        first = self.attempts - self.extra_attempts
+        extra = f" ({first} without a functional grasp, then {self.extra_attempts} more)" if self.extra_attempts else ""
         head = (
-            f"{self.attempts} attempt(s) x {self.chains} chains, {self.steps} steps ({self.legal_steps} legal), "
+            f"{self.attempts} attempt(s){extra} x {self.chains} chains, {self.steps} steps ({self.legal_steps} legal), "
             f"{'seeded from reach' if self.seeded else 'unseeded'}, finger {self.finger}: "
         )
         i = self.best_index()

@@ -70,7 +70,10 @@ A grasp is a **functional grasp** (``success``) when
 An attempt keeps ``best_k`` grasps: with ``rank = verified`` (default) its functional grasps
 first, each group by energy after closing; with ``rank = energy`` by energy alone (the
 paper: the lowest-energy grasp is the attempt's result). Row ``rank == 0`` of each attempt
-is its result.
+is its result. When no attempt's result is a functional grasp, ``extra_attempts`` more attempts
+run once (batched, from the same random stream) and join the output, so that a default run (one
+attempt) of a pair whose attempts succeed only sometimes still ends with a functional grasp; the
+output's ``attempts`` counts them all, and the consistency table sets it to 0 (fixed attempts).
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -150,6 +153,9 @@ class PlanParams:
             (:class:`stages.annealing.Schedule`).
         chains: chains per attempt, advanced together (GraspIt: 1).
         attempts: planner attempts, run batched (each returns its own grasps).
+        extra_attempts: when no attempt's result is a functional grasp, this many more attempts run once,
+            batched, and join the output (0: off; the consistency table and the benchmarks count fixed
+            attempts, as the paper, with 0).
         best_k: distinct grasps returned per attempt.
         finish_k: distinct best states finished (auto-grasp and metrics) per attempt, at least best_k.
         rank: ``energy``: an attempt's grasps by energy after closing (the paper: the lowest-energy
@@ -201,6 +207,7 @@ class PlanParams:
     steps: int = 490
     chains: int = 24
     attempts: int = 1
+    extra_attempts: int = 4
     best_k: int = 5
     finish_k: int = 8
     rank: str = "verified"
@@ -262,6 +269,7 @@ class PlanParams:
             steps=get_int(cfg, "steps", p, minimum=10),
             chains=get_int(cfg, "chains", p, minimum=1),
             attempts=get_int(cfg, "attempts", p, minimum=1),
+            extra_attempts=get_int(cfg, "extra_attempts", p, minimum=0),
             best_k=get_int(cfg, "best_k", p, minimum=1),
             finish_k=get_int(cfg, "finish_k", p, minimum=1),
             rank=rank,
@@ -1242,6 +1250,81 @@ def check_inputs(
     return scores
 
 
+def ranked(
+    done: Finished, attempt: np.ndarray, A: int, params: PlanParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each attempt's ``best_k`` finished grasps in order, and which attempts' results are functional grasps.
+
+    Within an attempt, grasps go by energy after closing (``params.rank`` "energy"), or functional grasps
+    first ("verified"). Returns the kept rows of ``done`` (attempt by attempt), their rank within their
+    attempt, and (A,) bool: the attempt's first grasp is a functional grasp (False for an attempt with none).
+    """
+    success = done.usable(params) & (done.epsilon_holding > 0)
+    primary = ~success if params.rank == "verified" else np.zeros_like(success)
+    order = np.lexsort((done.terms["energy"], primary, attempt))
+    keep, rank = [], []
+    for a in range(A):
+        members = order[attempt[order] == a][: params.best_k]
+        keep.extend(members.tolist())
+        rank.extend(range(len(members)))
+    rows = np.asarray(keep, dtype=np.int64)
+    rank_arr = np.asarray(rank, dtype=np.int64)
+    attempt_success = np.zeros(A, dtype=bool)
+    for k in np.nonzero(rank_arr == 0)[0]:
+        attempt_success[attempt[rows[k]]] = success[rows[k]]
+    return rows, rank_arr, attempt_success
+
+
+@dataclass(frozen=True)
+class AttemptBatch:
+    """Attempts planned together: their finished grasps (G rows) and annealing records (A attempts).
+
+    Attributes:
+        done: the finished grasps. attempt: (G,) int attempt of each. planned: (G,) annealer energy before
+            closing. found: (G,) step counter at which each entered its chain's best list.
+        trace_energy: (A, C, P) float32 chains' energies at the traced rounds; trace_round: (P,).
+        legal_proposals, proposals: neighbours evaluated legal, and all. seconds_annealing: wall time.
+    """
+
+    done: Finished
+    attempt: np.ndarray
+    planned: np.ndarray
+    found: np.ndarray
+    trace_energy: np.ndarray
+    trace_round: np.ndarray
+    legal_proposals: int
+    proposals: int
+    seconds_annealing: float
+
+    @staticmethod
+    def concatenate(batches: Sequence[AttemptBatch]) -> AttemptBatch:
+        """One batch of all, attempts numbered on."""
+        if len(batches) == 1:
+            return batches[0]
+        first, offsets = batches[0], np.cumsum([0] + [len(b.trace_energy) for b in batches[:-1]])
+        # Equal schedules trace the same rounds; a batch that stopped sooner is NaN after its last.
+        longest = max(batches, key=lambda b: len(b.trace_round))
+        P = len(longest.trace_round)
+        traces = [np.pad(b.trace_energy, ((0, 0), (0, 0), (0, P - b.trace_energy.shape[2])), constant_values=np.nan)
+                  for b in batches]
+        cat = lambda name: np.concatenate([getattr(b.done, name) for b in batches])  # noqa: E731
+        done = Finished(
+            terms={k: np.concatenate([b.done.terms[k] for b in batches]) for k in first.done.terms},
+            **{f.name: cat(f.name) for f in dataclasses.fields(Finished) if f.name != "terms"},
+        )
+        return AttemptBatch(
+            done,
+            np.concatenate([b.attempt + o for b, o in zip(batches, offsets, strict=True)]),
+            np.concatenate([b.planned for b in batches]),
+            np.concatenate([b.found for b in batches]),
+            np.concatenate(traces),
+            longest.trace_round,
+            sum(b.legal_proposals for b in batches),
+            sum(b.proposals for b in batches),
+            sum(b.seconds_annealing for b in batches),
+        )
+
+
 @contextmanager
 def single_thread() -> Iterator[None]:
     """Run torch on one CPU thread inside the block (restored after).
@@ -1322,66 +1405,71 @@ def _run(
     tracker = FunctionalTracker(space32, finger, obj, params.track_functional) if tracking else None
     evaluate = state_evaluator(space32, energy32, params.penetration_tolerance, tracker)
 
-    A, C = params.attempts, params.chains
-    x0 = start_states(space, params, samples, reach, scores, A * C, gen).to(torch.float32)
+    energy64 = GraspEnergy(hand, samples, scores, finger, weights, palm, params.self_collision)
+    friction = obj.friction if params.friction is None else params.friction
 
     def distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return state_distance(a, b, radius)
 
-    chains: ChainResult = run_chains(
-        x0, space32.variables, params.schedule, evaluate, gen, distance,
-        candidates=params.candidates, round_factor=params.round_factor, best_size=params.best_list,
-        threshold=params.distinct_distance, progress=lambda f: report(0.9 * f, "annealing"),
-        groups=torch.arange(A).repeat_interleave(C), resample_every=params.resample_every,
-    )
-    t_anneal = time.perf_counter() - t_start
-    report(0.9, "auto-grasp")
-
-    # The best distinct states of each attempt, then finishing in the hand's dtype.
-    L, D = params.best_list, len(space.variables)
-    best_states = chains.best_states.reshape(A, C * L, D).to(hand.dtype)
-    best_energies = chains.best_energies.reshape(A, C * L).to(hand.dtype)
-    best_steps = chains.best_steps.reshape(A, C * L)
-    rows, attempt_of, planned, found = [], [], [], []
-    for a in range(A):
-        k = max(params.best_k, params.finish_k)
-        idx = select_distinct(best_states[a], best_energies[a], k, distance, params.distinct_distance)
-        rows.append(best_states[a][idx])
-        attempt_of += [a] * len(idx)
-        planned.append(best_energies[a][idx])
-        found.append(best_steps[a][idx])
-    states = torch.cat(rows)
-    if states.shape[0] == 0:
-        raise StageInputError(
-            f"no chain of {obj.name!r} x {hand.name!r} ever reached a collision-free state: "
-            "raise plan.steps or plan.penetration_tolerance"
+    def attempts(A: int, span: tuple[float, float]) -> AttemptBatch:
+        """``A`` attempts, batched: annealing, then the best distinct states of each finished."""
+        t0 = time.perf_counter()
+        C = params.chains
+        x0 = start_states(space, params, samples, reach, scores, A * C, gen).to(torch.float32)
+        lo, width = span
+        chains: ChainResult = run_chains(
+            x0, space32.variables, params.schedule, evaluate, gen, distance,
+            candidates=params.candidates, round_factor=params.round_factor, best_size=params.best_list,
+            threshold=params.distinct_distance, progress=lambda f: report(lo + 0.9 * width * f, "annealing"),
+            groups=torch.arange(A).repeat_interleave(C), resample_every=params.resample_every,
         )
-    T, _, q = space.decode(states)
-    energy64 = GraspEnergy(hand, samples, scores, finger, weights, palm, params.self_collision)
-    friction = obj.friction if params.friction is None else params.friction
-    done = finish(
-        hand, energy64, finger, T, q, params, obj.functional_point, obj.function_direction, center, radius, friction,
-        generator=gen, groups=np.asarray(attempt_of, dtype=np.int64),
-    )
+        t_anneal = time.perf_counter() - t0
+        report(lo + 0.9 * width, "auto-grasp")
+        # The best distinct states of each attempt, then finishing in the hand's dtype.
+        L, D = params.best_list, len(space.variables)
+        best_states = chains.best_states.reshape(A, C * L, D).to(hand.dtype)
+        best_energies = chains.best_energies.reshape(A, C * L).to(hand.dtype)
+        best_steps = chains.best_steps.reshape(A, C * L)
+        rows, attempt_of, planned, found = [], [], [], []
+        for a in range(A):
+            k = max(params.best_k, params.finish_k)
+            idx = select_distinct(best_states[a], best_energies[a], k, distance, params.distinct_distance)
+            rows.append(best_states[a][idx])
+            attempt_of += [a] * len(idx)
+            planned.append(best_energies[a][idx])
+            found.append(best_steps[a][idx])
+        states = torch.cat(rows)
+        if states.shape[0] == 0:
+            raise StageInputError(
+                f"no chain of {obj.name!r} x {hand.name!r} ever reached a collision-free state: "
+                "raise plan.steps or plan.penetration_tolerance"
+            )
+        T, _, q = space.decode(states)
+        attempt = np.asarray(attempt_of, dtype=np.int64)
+        done = finish(
+            hand, energy64, finger, T, q, params, obj.functional_point, obj.function_direction, center, radius,
+            friction, generator=gen, groups=attempt,
+        )
+        return AttemptBatch(
+            done, attempt, torch.cat(planned).cpu().numpy(), torch.cat(found).cpu().numpy(),
+            chains.trace_energy.reshape(A, C, -1).cpu().numpy().astype(np.float32), chains.trace_round.cpu().numpy(),
+            chains.legal_proposals, chains.proposals, t_anneal,
+        )
+
+    # The extra attempts run only when no attempt of the first batch found a functional grasp.
+    A0, A1 = params.attempts, params.extra_attempts
+    share = A0 / (A0 + A1)
+    batches = [attempts(A0, (0.0, share if A1 else 1.0))]
+    if A1 and not ranked(batches[0].done, batches[0].attempt, A0, params)[2].any():
+        batches.append(attempts(A1, (share, 1.0 - share)))
+    batch = AttemptBatch.concatenate(batches)
+    done, attempt, A = batch.done, batch.attempt, len(batch.trace_energy)
     seconds = time.perf_counter() - t_start
 
-    attempt = np.asarray(attempt_of, dtype=np.int64)
     functional_ok = done.pad_on_part(params)
     force_closure = done.epsilon_holding > 0
     success = done.usable(params) & force_closure
-    # Each attempt's grasps by energy after closing ("energy"), or the functional grasps first ("verified").
-    primary = ~success if params.rank == "verified" else np.zeros_like(success)
-    order = np.lexsort((done.terms["energy"], primary, attempt))
-    keep, rank = [], []
-    for a in range(A):
-        members = order[attempt[order] == a][: params.best_k]
-        keep.extend(members.tolist())
-        rank.extend(range(len(members)))
-    order = np.asarray(keep, dtype=np.int64)
-    rank_arr = np.asarray(rank, dtype=np.int64)
-    attempt_success = np.zeros(A, dtype=bool)  # an attempt without any legal state fails
-    for k in np.nonzero(rank_arr == 0)[0]:
-        attempt_success[attempt[order[k]]] = success[order[k]]
+    order, rank_arr, attempt_success = ranked(done, attempt, A, params)
     pick = lambda arr: np.asarray(arr)[order]  # noqa: E731
     eigen = hand.eigen_from_dofs(torch.as_tensor(done.dofs, dtype=hand.dtype, device=hand.device))
     report(1.0, "done")
@@ -1394,8 +1482,8 @@ def _run(
         energy_contact=pick(done.terms["contact"]),
         energy_functional=pick(done.terms["functional"]),
         energy_palm=pick(done.terms["palm"]),
-        energy_planned=pick(torch.cat(planned).cpu().numpy()),
-        step_found=pick(torch.cat(found).cpu().numpy()),
+        energy_planned=pick(batch.planned),
+        step_found=pick(batch.found),
         functional_distance=pick(done.functional_distance),
         functional_angle=pick(done.functional_angle),
         penetration=pick(done.terms["penetration"]),
@@ -1410,8 +1498,8 @@ def _run(
         attempt=pick(attempt),
         rank=rank_arr,
         attempt_success=attempt_success,
-        trace_energy=chains.trace_energy.reshape(A, C, -1).cpu().numpy().astype(np.float32),
-        trace_round=chains.trace_round.cpu().numpy(),
+        trace_energy=batch.trace_energy,
+        trace_round=batch.trace_round,
         joint_names=list(hand.joint_names),
         dof_names=list(hand.dof_names),
         eigen_names=list(hand.eigen_names),
@@ -1422,12 +1510,13 @@ def _run(
         hand_name=hand.name,
         weights=dict(weights.__dict__),
         attempts=A,
-        chains=C,
+        extra_attempts=len(batch.trace_energy) - params.attempts,
+        chains=params.chains,
         steps=params.steps,
         legal_steps=params.schedule.legal_steps,
         seeded=params.seed_from_reach,
         free_functional_finger=params.free_functional_finger,
-        legal_fraction=chains.legal_proposals / max(1, chains.proposals),
-        seconds_annealing=t_anneal,
+        legal_fraction=batch.legal_proposals / max(1, batch.proposals),
+        seconds_annealing=batch.seconds_annealing,
         seconds_per_attempt=seconds / A,
     )

@@ -116,6 +116,7 @@ def standin_grasps(
         hand_name=hand.name,
         weights={"alpha": 0.75, "beta": 0.2, "gamma": 0.05},
         attempts=attempts,
+        extra_attempts=0,
         chains=chains,
         steps=490,
         legal_steps=280,

@@ -23,7 +23,7 @@ from test_simulate import HANDS, build_power_grasp, cylinder
 
 from pipeline import consistency
 from pipeline.config import compose
-from pipeline.consistency import BestGrasps, Pair, Row, main, markdown, simulate_pair, table_ii_lines
+from pipeline.consistency import BestGrasps, Pair, Row, main, markdown, pair_args, simulate_pair, table_ii_lines
 from pipeline.rollout_views import grasp_to_show
 from pipeline.runner import run_pipeline
 from pipeline.stage_graph import decomposition_cache
@@ -70,7 +70,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> TinyRun:
 @pytest.fixture(scope="module")
 def direct(tiny: TinyRun) -> tuple[Grasps, np.ndarray, SimResults]:
     """The planner's artifact (from the run's store), its attempts' rank-0 rows and their simulation, done here."""
-    cfg = compose(["+object=spray_small", "+hand=shadow", "stages=[plan]", "plan.attempts=2", *tiny.overrides])
+    cfg = compose(pair_args("spray_small", "shadow", 2, tiny.overrides))
     result = run_pipeline(cfg, run_dir=None, show_progress=False, log=lambda line: None)
     assert result.status()["plan"] == "cached"  # the run's own artifact
     grasps: Grasps = result.artifacts["plan"]

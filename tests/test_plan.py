@@ -590,10 +590,27 @@ def test_grasp_energies_are_recomputed_from_the_stored_state(planned: Grasps, bo
 
 def test_planner_says_so_when_no_grasp_is_functional(box_case: dict[str, Any]) -> None:
     c = box_case
-    strict = dataclasses.replace(SMALL, attempts=1, functional_distance=1e-6, refine_functional=False)
+    strict = dataclasses.replace(SMALL, attempts=1, extra_attempts=0, functional_distance=1e-6, refine_functional=False)
     g = plan.run(strict, c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"], seed=1)
     assert not g.functional_ok.any() and not g.success.any() and not g.attempt_success.any()
-    assert "NO functional grasp found" in g.summary()
+    assert g.attempts == 1 and "NO functional grasp found in 1 attempt(s)" in g.summary()
+
+    # A failed first attempt brings the extra attempts; the first attempt's grasps stay what they were.
+    more = plan.run(dataclasses.replace(strict, extra_attempts=2), c["samples"], c["reach"], c["heatmap"], c["obj"],
+                    c["hand"], c["finger"], seed=1)
+    assert more.attempts == 3 and len(more.attempt_success) == 3 and not more.attempt_success.any()
+    assert more.trace_energy.shape[:2] == (3, strict.chains) and len(more.trace_round) == more.trace_energy.shape[2]
+    assert sorted(set(more.attempt.tolist())) == [0, 1, 2] and "NO functional grasp found in 3 attempt(s)" in more.summary()
+    first = more.attempt == 0
+    assert np.array_equal(more.joints[first], g.joints) and np.array_equal(more.energy[first], g.energy)
+    assert np.array_equal(more.T_object_palm[first], g.T_object_palm)
+
+
+def test_extra_attempts_run_only_after_a_failed_first_batch(box_case: dict[str, Any]) -> None:
+    c = box_case
+    once = dataclasses.replace(SMALL, attempts=1, extra_attempts=4)
+    g = plan.run(once, c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"], seed=0)
+    assert g.attempt_success.all() and g.attempts == 1 and set(g.attempt.tolist()) == {0}
 
 
 def test_empty_refined_heatmap_names_the_stage(box_case: dict[str, Any]) -> None:
