@@ -49,6 +49,7 @@ plan:
   steps: 490
   chains: 24
   attempts: 1
+  extra_attempts: 4
   best_k: 5
   finish_k: 8
   rank: verified
