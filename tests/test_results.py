@@ -52,6 +52,22 @@ def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
     assert "runs on" in md and f"({os.cpu_count()} CPUs)" in md and "load average" in md
 
 
+def test_run_table_names_extra_attempts() -> None:
+    """A run whose first attempt found no functional grasp shows its extra attempts beside the count."""
+    from pipeline.results import run_table
+
+    def record(extra: int) -> dict:
+        plan = {"name": "plan", "status": "computed", "seconds": 12.0,
+                "metrics": {"functional_attempts": 1, "attempts": 1 + extra, "extra_attempts": extra,
+                            "seconds_per_attempt": 12.0 / (1 + extra)}}
+        return {"object": "drill", "hand": "shadow_lite", "stages": [plan]}
+
+    rows = [line for line in run_table([record(4), record(0)]).splitlines() if line.startswith("| drill")]
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+    assert cells[0][8] == "1/5 (4 extra)" and cells[0][9] == "2.40"
+    assert cells[1][8] == "1/1" and cells[1][9] == "12.00"
+
+
 def test_readme_block_is_replaced_and_nothing_else(sweep: tuple[Path, Path], tmp_path: Path) -> None:
     _, sweep_dir = sweep
     bench = tmp_path / "bench.txt"
