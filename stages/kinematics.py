@@ -24,7 +24,7 @@ from stages.errors import HandSpecError
 
 #: Batches of up to this many states turn their hinges by 3 x 3 products (:meth:`KinematicTree._joint_rotations`),
 #: larger ones by turning two columns per axis-aligned hinge: the measured crossover on the project's 2-core
-#: CPU machines lies between 512 and 1024 states (Shadow Hand Lite, float32 and float64).
+#: CPU machines lies at about 512 states (equal times there; Shadow Hand Lite, float32 and float64).
 MATMUL_BATCH = 512
 
 
@@ -157,6 +157,7 @@ class KinematicTree:
                     moves[b, j] = True
                 a = self.parent[a]
         self.moves = torch.as_tensor(moves, device=self.device)
+        self._hinge_index: dict[tuple[int, ...], tuple[list[int], torch.Tensor]] = {}
 
     def body_index(self, name: str) -> int:
         """Index of the body called ``name``."""
@@ -219,15 +220,18 @@ class KinematicTree:
 
         Small batches are bound by per-operation overhead: one ``I + sin K + (1 - cos) K^2`` over all the
         joints, then one product per joint, costs a few operations where turning two columns of R per
-        joint costs a dozen (Shadow forward kinematics of 72 states 1.8x faster). From
-        ``MATMUL_BATCH`` states on, the 3 x 3 products cost more than the column turns (None: those).
+        joint costs a dozen (Shadow forward kinematics of 72 states 1.8x faster). Beyond
+        ``MATMUL_BATCH`` states the 3 x 3 products cost more than the column turns (None: those).
         """
         if q.shape[:-1].numel() > MATMUL_BATCH:
             return None
-        hinges = [j for j in joints if self.is_hinge[j]]
+        key = tuple(joints)
+        if key not in self._hinge_index:  # one index per joint set (the whole tree, a body's path)
+            hinges = [j for j in key if self.is_hinge[j]]
+            self._hinge_index[key] = (hinges, torch.as_tensor(hinges, dtype=torch.long, device=self.device))
+        hinges, idx = self._hinge_index[key]
         if not hinges:
             return {}
-        idx = torch.as_tensor(hinges, device=self.device)
         angle = q.index_select(-1, idx)[..., None, None]
         R = self._eye + torch.sin(angle) * self._K[idx] + (1 - torch.cos(angle)) * self._K2[idx]
         return {j: R[..., k, :, :] for k, j in enumerate(hinges)}

@@ -508,6 +508,8 @@ class Collider:
             self.pairs = torch.triu_indices(len(groups), len(groups), offset=1, device=dev)  # (2, P)
             r = self.radius[self.blocks]
             self.radius_sum = r[self.pairs[0]].unsqueeze(-1) + r[self.pairs[1]].unsqueeze(-2)  # (P, n, n)
+            s = self.blocks.flatten()
+            self.block_body, self.block_center = hand.sphere_body[s], hand.sphere_center[s]
         self.hand = hand
 
     def distance(self, x: torch.Tensor) -> torch.Tensor:
@@ -528,8 +530,7 @@ class Collider:
         if self.pairs is None:
             return torch.zeros(B, dtype=poses.p.dtype, device=poses.p.device)
         F, n = self.blocks.shape
-        s = self.blocks.flatten()
-        c = poses.transform_points(self.hand.sphere_body[s], self.hand.sphere_center[s]).view(B, F, n, 3)
+        c = poses.transform_points(self.block_body, self.block_center).view(B, F, n, 3)
         a, b = c[:, self.pairs[0]].reshape(-1, n, 3), c[:, self.pairs[1]].reshape(-1, n, 3)
         d = torch.cdist(a, b).view(B, -1, n, n)
         return (self.radius_sum - d).amax(dim=(-3, -2, -1))
