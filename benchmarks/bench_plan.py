@@ -8,7 +8,8 @@ planner directly (no cache), with fixed attempts (``extra_attempts`` 0):
 - with ``--paper``: GraspIt's setting, one chain of 70,000 steps (40,000 legal steps), with
   ``--paper-attempts`` attempts batched (one chain each), and their consistency.
 
-Prints a Markdown table. The paper's planner needed up to 120 s per grasp (Table I setting).
+Prints a Markdown table (each row also goes to stderr as it is measured). The paper's planner
+needed up to 120 s per grasp (Table I setting).
 ``--pairs all`` takes every shipped object with both hands; ``--jobs N`` measures N pairs at a
 time in separate processes (the planner runs on one thread in each; keep N at most the cores).
 
@@ -118,11 +119,11 @@ def main() -> None:
             results = [pool.apply_async(measure, (pair, settings)) for pair in pairs]
             for r in results:
                 rows.append(r.get())
-                print(rows[-1], flush=True)
+                print(rows[-1], file=sys.stderr, flush=True)  # progress; the table goes to stdout
     else:
         for pair in pairs:
             rows.append(measure(pair, settings))
-            print(rows[-1], flush=True)
+            print(rows[-1], file=sys.stderr, flush=True)  # progress; the table goes to stdout
     # The largest of this process and its workers (ru_maxrss is KiB on Linux).
     peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024
     print(f"\ntorch {torch.__version__}, 1 thread inside the stage, {args.jobs} job(s); peak RSS {peak:.0f} MiB per "
