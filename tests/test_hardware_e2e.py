@@ -371,17 +371,16 @@ def test_drill_and_spray_are_lifted_and_pressed_with_the_grasp_the_simulation_pa
     assert result.outcome == "succeeded"
 
 
-#: The planner's own grasps (see the test): object, hand, overrides, and whether the grasp the stage picks passed every
-#: simulate check (else only its lift and press). The drill with the Shadow Hand Lite is not among them: whether any of
+#: The planner's own grasps (see the test): object and hand, each run at the default config; the grasp the stage
+#: picks must have passed every simulate check. The drill with the Shadow Hand Lite is not among them: whether any of
 #: its planned grasps lifts in the simulate stage depends on the CPU's float rounding, which the annealing amplifies.
 #: On the machine of 2026-12-14 one of the 25 grasps of seed 0 at plan.attempts=5 lifted and pressed (grasp 20); on a
-#: machine of 2026-12-20 none of the grasps of seeds 0-5 at plan.attempts=5 (and the 4 extra attempts of seeds 2, 4
-#: and 5, whose first 5 found no functional grasp) both lifted and pressed (one of seed 5
-#: lifted), so the stage fell back to a grasp that had failed its lift there. The Shadow Hand Lite's drill execution
-#: is covered by the frozen grasps above.
-PLANNED: dict[str, tuple[str, str, list[str], bool]] = {
-    "spray_barrett": ("spray", "barrett", [], True),
-    "drill_barrett": ("drill", "barrett", [], True),
+#: machine of 2026-12-20 none of the grasps of seeds 0-5 at plan.attempts=5 (with the 4 extra attempts of seeds 2, 4
+#: and 5, whose first 5 found no functional grasp) both lifted and pressed, one of seed 5 lifted, and the stage fell
+#: back to a grasp that had failed its lift there. The frozen grasps above cover the Shadow Hand Lite's drill.
+PLANNED: dict[str, tuple[str, str]] = {
+    "spray_barrett": ("spray", "barrett"),
+    "drill_barrett": ("drill", "barrett"),
 }
 
 
@@ -389,21 +388,20 @@ PLANNED: dict[str, tuple[str, str, list[str], bool]] = {
 def test_the_planners_own_grasp_is_lifted_and_pressed(case: str, cache: Path, tmp_path: Path) -> None:
     """``python -m pipeline +object=<spray|drill> +hand=barrett stages=[execute]`` at the default config: the plan
     stage's grasps, the simulate stage's verdicts, and on the twin the grasp the stage picks (one that passed
-    simulation, or its lift and press, approached without hitting the tool) lifts the tool and pulls its trigger (up
+    simulation, approached without hitting the tool) lifts the tool and pulls its trigger (up
     to TRIES executions of the same plan: the twin runs in real time). Measured: the spray lifted 9.9 cm and pressed
     10.9-11.1 N in 2 of 2 runs, the 1.03 kg drill 9.2-9.3 cm and 8.5 N in 3 of 3."""
-    obj_name, hand_name, overrides, passes_all = PLANNED[case]
+    obj_name, hand_name = PLANNED[case]
     (tmp_path / "coacd").symlink_to(cache, target_is_directory=True)  # the stage's decompositions, beside the store
     args = [f"+object={obj_name}", f"+hand={hand_name}", "stages=[execute]", f"store.path={tmp_path / 'store'}",
-            "outputs.figures=false", "outputs.recording=false", "outputs.animation=false", *overrides]
+            "outputs.figures=false", "outputs.recording=false", "outputs.animation=false"]
     tries = []
     for i in range(TRIES):
         result, _ = run_pipeline_in_process(args, tmp_path / f"run{i}")
         done, sim = result.artifacts["execute"], result.artifacts["simulate"]
         tries.append(done.summary())
         chosen = done.grasp_index
-        assert sim.lift_ok[chosen] and sim.press_ok[chosen], done.summary()
-        assert sim.passed[chosen] or not passes_all, done.summary()
+        assert sim.passed[chosen], done.summary()  # lift, press and the 4 N disturbances
         if done.outcome == "succeeded":
             break
     assert done.outcome == "succeeded" and done.lifted and done.pressed, tries
