@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
+from pipeline.heatmap_surface import HeatmapSurface, heatmap_surface, mesh_surface  # noqa: E402
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults, format_epsilon  # noqa: E402
 from stages.hand_model import HandModel  # noqa: E402
 from stages.object_model import ObjectModel  # noqa: E402
@@ -89,6 +90,20 @@ def face_values(vertex_values: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def refined_faces(vertex_refined: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) bool: faces of the refined (selected) region, whose mean refined vertex score is > 0."""
     return face_values(vertex_refined, faces) > 0.0
+
+
+def display_surface(obj: ObjectModel, heatmap: Heatmap | None, samples: ApproachSamples | None) -> HeatmapSurface:
+    """The surface a figure colours: with ``samples``, the heatmap on the finely subdivided mesh
+    (:func:`pipeline.heatmap_surface.heatmap_surface`); without, the stage's per-vertex values on the
+    object's own mesh, whose long faces show them coarsely.
+
+    Raises:
+        ValueError: the heatmap's arrays do not match the mesh or the approach points.
+    """
+    own = mesh_surface(obj.mesh, heatmap)  # checks the vertex arrays against this object's mesh
+    if heatmap is None or samples is None:
+        return own
+    return heatmap_surface(obj.mesh, samples, heatmap)
 
 
 @dataclass(frozen=True)
@@ -379,6 +394,7 @@ def fit_view(points: np.ndarray, direction: np.ndarray, up: np.ndarray, aspect: 
 
 def _scene(
     obj: ObjectModel,
+    surface: HeatmapSurface,
     groups: list[FaceGroup],
     hand_geoms: list[PosedGeom],
     marker_point: np.ndarray | None,
@@ -387,7 +403,8 @@ def _scene(
     height: int,
     hand_colors: Sequence[Sequence[float]] | None = None,
 ) -> mujoco.MjModel:
-    """Compile the figure's scene: object colour bins, functional point and t, hand geoms, cameras.
+    """Compile the figure's scene: object colour bins (faces of ``surface``), functional point and t, hand
+    geoms, cameras.
 
     ``hand_colors`` (one RGBA per hand geom) defaults to :data:`HAND_RGBA` for all.
     """
@@ -409,8 +426,7 @@ def _scene(
     sky.height = 16
 
     mesh = obj.mesh
-    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    normals = np.asarray(mesh.vertex_normals)
+    vertices, faces, normals = surface.vertices, surface.faces, surface.normals
     for k, group in enumerate(groups):
         sub = faces[group.faces]
         used, inverse = np.unique(sub, return_inverse=True)
@@ -583,7 +599,8 @@ def render_heatmap(
     Two opposite views side by side (the first leaning toward the functional part): the
     object coloured by the full heatmap (light grey-blue 0 to deep blue 1,
     :data:`HEATMAP_BINS` bins), the selected region (faces whose refined vertex score is
-    > 0) in red by refined score, the functional point (green sphere) and the function
+    > 0) in red by refined score (on the finely subdivided surface of :func:`display_surface`
+    when ``samples`` are given, else on the mesh's own vertices), the functional point (green sphere) and the function
     direction t (green arrow), and a title/legend band at the top. With ``reach`` and
     ``hand``, the hand is drawn translucent grey at the best point (highest
     ``point_refined``; without a refined region, the best reachable point), its palm
@@ -605,20 +622,14 @@ def render_heatmap(
     Raises:
         ValueError: the heatmap's vertex arrays do not match the mesh, or the size is too small.
     """
-    n_vertices = len(obj.mesh.vertices)
-    for field in ("vertex_score", "vertex_refined"):
-        if np.asarray(getattr(heatmap, field)).shape != (n_vertices,):
-            raise ValueError(
-                f"heatmap.{field} has shape {np.asarray(getattr(heatmap, field)).shape}: expected "
-                f"({n_vertices},), one value per vertex of object {obj.name!r}"
-            )
+    surface = display_surface(obj, heatmap, samples)
     if width < 200 or height < 150:
         raise ValueError(f"figure size {width}x{height}: expected at least 200x150 pixels")
     path = Path(path)
     band = max(30, height // 12)
     view_w, view_h = width // 2, height - band
 
-    groups = heatmap_face_groups(np.asarray(obj.mesh.faces), heatmap.vertex_score, heatmap.vertex_refined)
+    groups = heatmap_face_groups(surface.faces, surface.score, surface.refined)
     best = best_point(heatmap, reach)
     hand_geoms: list[PosedGeom] = []
     hand_note = None
@@ -637,7 +648,7 @@ def render_heatmap(
     up, directions = view_axes(obj)
     views = [fit_view(points_all, d, up, view_w / view_h, label) for d, label in directions]
 
-    model = _scene(obj, groups, hand_geoms, marker, views, view_w, view_h)
+    model = _scene(obj, surface, groups, hand_geoms, marker, views, view_w, view_h)
     images = _render_views(model, len(views), view_w, view_h)
 
     canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
@@ -867,6 +878,7 @@ def render_grasp(
     path: str | Path,
     *,
     heatmap: Heatmap | None = None,
+    samples: ApproachSamples | None = None,
     index: int | None = None,
     sim: SimResults | None = None,
     n_views: int = 3,
@@ -891,6 +903,8 @@ def render_grasp(
         grasps: the plan stage's result.
         path: PNG file to write (its folder is created).
         heatmap: the cluster stage's result the plan used (optional).
+        samples: the approach points of ``heatmap``: with them the heatmap is drawn on the finely
+            subdivided surface (:func:`display_surface`), without on the mesh's own vertices.
         index: grasp row to draw; default :meth:`Grasps.best_index` (the lowest-energy
             functional grasp, else the lowest-energy grasp).
         sim: the simulate stage's result over the same grasps (optional), for the caption.
@@ -915,14 +929,7 @@ def render_grasp(
     i = grasps.best_index() if index is None else int(index)
     if not 0 <= i < n:
         raise ValueError(f"grasp index {index}: expected 0..{n - 1}")
-    if heatmap is not None:
-        for field in ("vertex_score", "vertex_refined"):
-            shape = np.asarray(getattr(heatmap, field)).shape
-            if shape != (len(obj.mesh.vertices),):
-                raise ValueError(
-                    f"heatmap.{field} has shape {shape}: expected ({len(obj.mesh.vertices)},), one value per "
-                    f"vertex of object {obj.name!r}"
-                )
+    surface = display_surface(obj, heatmap, samples)
     if width < 300 or height < 200:
         raise ValueError(f"figure size {width}x{height}: expected at least 300x200 pixels")
     if n_views not in (1, 2, 3):
@@ -931,11 +938,10 @@ def render_grasp(
     band = max(56, height // 6)
     view_w, view_h = width // n_views, height - band
 
-    faces = np.asarray(obj.mesh.faces)
     if heatmap is None:
-        groups = [FaceGroup(np.arange(len(faces)), PLAIN_RGBA)]
+        groups = [FaceGroup(np.arange(len(surface.faces)), PLAIN_RGBA)]
     else:
-        groups = heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined)
+        groups = heatmap_face_groups(surface.faces, surface.score, surface.refined)
     q = grasp_joint_values(hand, grasps, i)
     geoms = posed_hand_geoms(hand, q, np.asarray(grasps.T_object_palm[i], dtype=np.float64))
     bodies = finger_bodies(hand, grasps.finger)
@@ -943,7 +949,8 @@ def render_grasp(
     views = grasp_views(obj, geoms, functional, n_views, view_w / view_h)
     colors = [FUNCTIONAL_FINGER_RGBA if f else GRASP_HAND_RGBA for f in functional]
     shown = geoms if show_hand else []
-    model = _scene(obj, groups, shown, None, views, view_w, view_h, hand_colors=colors if show_hand else None)
+    model = _scene(obj, surface, groups, shown, None, views, view_w, view_h,
+                   hand_colors=colors if show_hand else None)
     images = _render_views(model, len(views), view_w, view_h)
 
     canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))

@@ -152,7 +152,8 @@ def gallery_pair(obj_name: str, hand_name: str, out: Path, extra: Sequence[str])
     try:
         from pipeline.figures import render_grasp
 
-        render_grasp(obj, hand, grasps, out / grasp_name, heatmap=heatmap, width=GRASP_SIZE[0], height=GRASP_SIZE[1])
+        render_grasp(obj, hand, grasps, out / grasp_name, heatmap=heatmap, samples=first.artifacts["sample"],
+                     width=GRASP_SIZE[0], height=GRASP_SIZE[1])
     except Exception as exc:  # rendering needs EGL; the stage results are already stored
         _remove(out, grasp_name)
         grasp_file = None

@@ -5,7 +5,8 @@ several recordings in one process never collide). Open it with ``rerun <file>.rr
 
 Entities (object frame, metres):
 
-* ``object/heatmap``: the mesh coloured by the full heatmap (blue scale of
+* ``object/heatmap``: the object's surface, finely subdivided
+  (:func:`pipeline.heatmap_surface.heatmap_surface`), coloured by the full heatmap (blue scale of
   :mod:`pipeline.figures`); ``object/refined``: a copy coloured red by the refined
   heatmap (grey outside the selected region); ``object/functional_point`` and
   ``object/function_direction`` (an arrow along t onto the point).
@@ -23,7 +24,7 @@ With the plan stage's :class:`~stages.artifacts.Grasps` (``grasps=``):
 * ``plan/attempt_<a>/chain_<c>/energy``: each annealing chain's current hybrid energy (GraspIt's
   mm equivalents) as a scalar series on the sequence timeline ``round`` (the traced annealing
   rounds, ``Grasps.trace_round``); rounds before a chain's first legal state are left out.
-* ``object/combined``: the mesh coloured as the PNG figures (full heatmap blue, selected region red).
+* ``object/combined``: the subdivided surface coloured as the PNG figures (full heatmap blue, selected region red).
 * On the sequence timeline ``grasp`` (0 = :meth:`Grasps.best_index`, then the other functional
   grasps and the rest by energy, at most :data:`MAX_GRASPS`): ``grasp/palm``, the palm body's pose;
   under it ``grasp/palm/hand/...`` and ``grasp/palm/finger/...`` (the functional finger, orange),
@@ -58,6 +59,7 @@ from pipeline.figures import (
     heatmap_face_groups,
     posed_hand_geoms,
 )
+from pipeline.heatmap_surface import heatmap_surface
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -290,7 +292,7 @@ def record_heatmap(
     try:
         _log_all(rec, obj, samples, reach, heatmap, hand, max_placements)
         if grasps is not None:
-            _log_plan(rec, obj, hand, heatmap, grasps, max_grasps)
+            _log_plan(rec, obj, samples, hand, heatmap, grasps, max_grasps)
         rec.flush()
     finally:
         rec.disconnect()
@@ -344,18 +346,19 @@ def _blueprint(with_plan: bool) -> rrb.Blueprint:
 def _log_plan(
     rec: rr.RecordingStream,
     obj: ObjectModel,
+    samples: ApproachSamples,
     hand: HandModel,
     heatmap: Heatmap,
     grasps: Grasps,
     max_grasps: int,
 ) -> None:
     """Annealing traces, the combined heatmap mesh and the best grasps (see the module docstring)."""
-    mesh = obj.mesh
     # The object as in the PNG figures: the face colours of heatmap_face_groups, on split faces.
-    faces = np.asarray(mesh.faces)
-    vertices = np.asarray(mesh.vertices, dtype=np.float32)[faces.ravel()]
+    surface = heatmap_surface(obj.mesh, samples, heatmap)
+    faces = surface.faces
+    vertices = np.asarray(surface.vertices, dtype=np.float32)[faces.ravel()]
     colors = np.zeros((len(faces), 4), dtype=np.uint8)
-    for group in heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined):
+    for group in heatmap_face_groups(faces, surface.score, surface.refined):
         colors[group.faces] = _rgba8(np.array(group.rgba[:3]))[0]
     rec.log(
         "object/combined",
@@ -382,7 +385,7 @@ def _log_plan(
                     columns=rr.Scalars.columns(scalars=trace[a, c, ok]),
                 )
 
-    diag = float(np.linalg.norm(mesh.extents))
+    diag = float(np.linalg.norm(obj.mesh.extents))
     axes = rr.TransformAxes3D(axis_length=0.1 * diag)
     bodies = finger_bodies(hand, grasps.finger)
     for k, i in enumerate(grasp_order(grasps, max_grasps)):
@@ -420,14 +423,15 @@ def _log_all(
     max_placements: int,
 ) -> None:
     mesh = obj.mesh
-    vertices = np.asarray(mesh.vertices, dtype=np.float32)
-    faces = np.asarray(mesh.faces, dtype=np.uint32)
-    normals = np.asarray(mesh.vertex_normals, dtype=np.float32)
+    surface = heatmap_surface(mesh, samples, heatmap)
+    vertices = np.asarray(surface.vertices, dtype=np.float32)
+    faces = np.asarray(surface.faces, dtype=np.uint32)
+    normals = np.asarray(surface.normals, dtype=np.float32)
     diag = float(np.linalg.norm(mesh.extents))
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    blue = _rgba8(color_scale(np.asarray(heatmap.vertex_score), BLUE_LOW, BLUE_HIGH))
-    refined = np.asarray(heatmap.vertex_refined, dtype=np.float64)
+    blue = _rgba8(color_scale(surface.score, BLUE_LOW, BLUE_HIGH))
+    refined = surface.refined
     red_rgb = color_scale(refined, RED_LOW, RED_HIGH)
     red_rgb[~(refined > 0)] = OUTSIDE
     for entity, colors in (("object/heatmap", blue), ("object/refined", _rgba8(red_rgb))):

@@ -295,7 +295,7 @@ def write_views(
             try:
                 path = render_grasp(
                     obj, hand, grasps, run_dir / f"grasp_{obj.name}_{hand.name}.png",
-                    heatmap=artifacts["cluster"], sim=artifacts.get("simulate"),
+                    heatmap=artifacts["cluster"], samples=artifacts["sample"], sim=artifacts.get("simulate"),
                 )
                 lines.append(f"grasp figure {path} (grasp {grasps.best_index()})")
             except Exception as exc:  # rendering needs EGL; the results are already stored

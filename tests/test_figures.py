@@ -96,8 +96,10 @@ def grey_pixels(img: np.ndarray) -> int:
 
 
 def results(obj: ObjectModel, hand: HandModel, samples: ApproachSamples) -> tuple[ReachMap, Heatmap]:
+    """Stand-in results whose full heatmap ramps along x, on the vertices and on the approach points."""
     reach, heatmap = synthetic_results(obj, hand, samples, seed=1)
-    return reach, dataclasses.replace(heatmap, vertex_score=ramp(obj))
+    x = np.asarray(samples.points)[:, 0]
+    return reach, dataclasses.replace(heatmap, vertex_score=ramp(obj), point_score=(x - x.min()) / np.ptp(x))
 
 
 def test_heatmap_figure_shows_heatmap_region_and_hand(

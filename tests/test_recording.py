@@ -27,6 +27,7 @@ from pipeline.figures import (
     heatmap_face_groups,
     posed_hand_geoms,
 )
+from pipeline.heatmap_surface import heatmap_surface
 from pipeline.recording import (
     GRASP_TIMELINE,
     MAX_GRASPS,
@@ -124,14 +125,17 @@ def test_recording_holds_object_points_and_placements(case: Case, tmp_path: Path
     grey = (colors[:, 0] == colors[:, 1]) & (colors[:, 1] == colors[:, 2])
     assert np.array_equal(grey, ~reach.reachable)
 
-    # The heatmap mesh carries the blue scale of the vertex scores.
+    # The heatmap mesh is the subdivided display surface, in the blue scale of its scores.
+    surface = heatmap_surface(obj.mesh, samples, heatmap)
     mesh = tables["/object/heatmap"]
-    assert len(mesh.column("Mesh3D:vertex_positions")[0].as_py()) == len(obj.mesh.vertices)
+    positions = np.array(mesh.column("Mesh3D:vertex_positions")[0].as_py())
+    assert len(positions) == len(surface.vertices) >= len(obj.mesh.vertices)
+    assert np.allclose(positions, surface.vertices, atol=1e-6)
     got = unpack_rgba(mesh.column("Mesh3D:vertex_colors")[0].as_py())[:, :3]
-    want = np.round(255 * color_scale(heatmap.vertex_score, BLUE_LOW, BLUE_HIGH)).astype(np.int64)
+    want = np.round(255 * color_scale(surface.score, BLUE_LOW, BLUE_HIGH)).astype(np.int64)
     assert np.array_equal(got, want)
     red = unpack_rgba(tables["/object/refined"].column("Mesh3D:vertex_colors")[0].as_py())
-    inside = heatmap.vertex_refined > 0
+    inside = surface.refined > 0
     assert inside.any() and np.all(red[inside, 0] > red[inside, 2] + 60)
     assert np.all(red[~inside, 0] == red[~inside, 2])
 
@@ -249,8 +253,8 @@ def test_recording_holds_annealing_traces_and_best_grasps(case: Case, tmp_path: 
     # The combined object mesh has the figures' colours: the selected region's faces red.
     mesh = tables["/object/combined"]
     colors = unpack_rgba(mesh.column("Mesh3D:vertex_colors")[0].as_py())[::3]
-    faces = np.asarray(obj.mesh.faces)
-    for group in heatmap_face_groups(faces, heatmap.vertex_score, heatmap.vertex_refined):
+    surface = heatmap_surface(obj.mesh, samples, heatmap)
+    for group in heatmap_face_groups(surface.faces, surface.score, surface.refined):
         want = np.round(255 * np.asarray(group.rgba[:3])).astype(np.int64)
         assert np.all(colors[group.faces, :3] == want)
 
