@@ -325,12 +325,18 @@ class _Recorder:
         )
 
 
-def grasp_to_show(results: SimResults) -> int | None:
-    """Index of the grasp whose rollout is worth showing: the first that passed, else the first simulated.
+def grasp_to_show(results: SimResults, preferred: int | None = None) -> int | None:
+    """Index of the grasp whose rollout is worth showing: one that passed, else one simulated.
 
-    Returns None when every grasp was rejected before simulation (nothing to show).
+    Within each of the two groups ``preferred`` (the grasp a run's figure shows,
+    :meth:`~stages.artifacts.Grasps.best_index`) comes first, then the lowest index. So a run
+    whose shown grasp fails while another passes shows the one that passes, and a run where
+    none passes shows its own figure's grasp failing. Returns None when every grasp was rejected
+    before simulation (nothing to show).
     """
     for candidates in (np.asarray(results.passed, dtype=bool), ~np.asarray(results.rejected, dtype=bool)):
+        if preferred is not None and 0 <= preferred < len(candidates) and candidates[preferred]:
+            return int(preferred)
         hits = np.flatnonzero(candidates)
         if len(hits):
             return int(hits[0])

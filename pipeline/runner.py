@@ -324,15 +324,16 @@ def _rollout_views(
     artifacts: Mapping[str, Any],
     cfg: Mapping[str, Any] | None,
 ) -> list[str]:
-    """The rollout of the grasp the run shows (the first that passed simulation, else the first simulated)."""
+    """The rollout of a grasp that passed simulation (the figure's grasp if it did), else of the figure's
+    grasp (:func:`pipeline.rollout_views.grasp_to_show`)."""
     from pipeline.rollout_views import capture_rollout, grasp_to_show, render_rollout_gif, write_rollout_recording
     from pipeline.stage_graph import decomposition_cache
     from stages.simulate import GraspInput, SimulateParams
 
-    i = grasp_to_show(artifacts["simulate"])
+    grasps = artifacts["plan"]
+    i = grasp_to_show(artifacts["simulate"], grasps.best_index())
     if i is None or cfg is None:
         return ["rollout: every planned grasp was rejected before simulating: no rollout to show"]
-    grasps = artifacts["plan"]
     run_dir.mkdir(parents=True, exist_ok=True)
     frames = capture_rollout(
         SimulateParams.from_config(cfg["simulate"]), GraspInput(grasps.T_object_palm[i], grasps.joints[i]),

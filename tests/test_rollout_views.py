@@ -171,6 +171,11 @@ def test_the_capture_is_the_stages_rollout(
     assert grasp_to_show(res) == 2
     assert grasp_to_show(dataclasses.replace(res, passed=np.zeros(3, dtype=bool))) == 1
     assert grasp_to_show(dataclasses.replace(res, passed=np.zeros(3, dtype=bool), rejected=np.ones(3, dtype=bool))) is None
+    # A preferred grasp (the figure's) comes first in its group, and only there.
+    assert grasp_to_show(res, preferred=1) == 2  # it did not pass, grasp 2 did
+    assert grasp_to_show(dataclasses.replace(res, passed=np.array([False, True, True])), preferred=2) == 2
+    assert grasp_to_show(dataclasses.replace(res, passed=np.zeros(3, dtype=bool)), preferred=2) == 2
+    assert grasp_to_show(dataclasses.replace(res, passed=np.zeros(3, dtype=bool)), preferred=0) == 1  # 0 was rejected
 
 
 def test_an_opened_hand_drops_the_bar_and_the_rollout_stops(
