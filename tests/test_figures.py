@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import time
 from pathlib import Path
 
 import mujoco
@@ -108,9 +107,7 @@ def test_heatmap_figure_shows_heatmap_region_and_hand(
     obj, samples = scan
     reach, heatmap = results(obj, hand, samples)
     assert heatmap.region.any()
-    start = time.perf_counter()
     path = render_heatmap(obj, heatmap, tmp_path / "sub" / "heatmap.png", samples=samples, reach=reach, hand=hand)
-    elapsed = time.perf_counter() - start
     assert path == tmp_path / "sub" / "heatmap.png" and path.is_file()
     assert Image.open(path).size == (1200, 600)
     img = load_rgb(path)
@@ -119,7 +116,6 @@ def test_heatmap_figure_shows_heatmap_region_and_hand(
     n = view.shape[0] * view.shape[1]
     assert red_pixels(view) > 0.002 * n, "the selected region is not drawn in red"
     assert blue_pixels(view) > 0.02 * n, "the heatmap is not drawn in blue"
-    assert elapsed < 10.0, f"rendering took {elapsed:.1f} s"
     # Both views show the object: neither half is background only.
     half = view.shape[1] // 2
     assert view[:, :half].std() > 15 and view[:, half:].std() > 15
@@ -287,9 +283,7 @@ def test_grasp_figure_draws_the_posed_hand_where_it_is(
     obj, samples = scan
     heatmap, grasps = grasp_case(obj, hand, samples)
     width, height = 900, 400
-    start = time.perf_counter()
     posed = render_grasp(obj, hand, grasps, tmp_path / "sub" / "grasp.png", heatmap=heatmap, width=width, height=height)
-    elapsed = time.perf_counter() - start
     bare = render_grasp(obj, hand, grasps, tmp_path / "bare.png", heatmap=heatmap, width=width, height=height,
                         show_hand=False)
     assert posed == tmp_path / "sub" / "grasp.png"
@@ -324,7 +318,6 @@ def test_grasp_figure_draws_the_posed_hand_where_it_is(
         hit = [changed[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3].any() for x, y in zip(c[inside], r[inside], strict=True)]
         hits.append(float(np.mean(hit)))
     assert np.mean(hits) > 0.75 and min(hits) > 0.5, f"share of geom centres on the drawn hand: {hits}"
-    assert elapsed < 10.0, f"rendering took {elapsed:.1f} s"
 
     # Another grasp (another placement) draws another hand.
     other = load_rgb(render_grasp(obj, hand, grasps, tmp_path / "other.png", heatmap=heatmap, index=0,

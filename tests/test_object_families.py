@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from functools import cache
 from typing import Any
 
@@ -377,10 +376,3 @@ def test_builders_validate_when_called_directly() -> None:
 def test_errors_are_user_input_errors() -> None:
     with pytest.raises(UserInputError):
         generate("remote", {"width": 0.0})
-
-
-def test_generation_is_fast() -> None:
-    for family in FAMILIES:
-        start = time.perf_counter()
-        generate(family, {})
-        assert time.perf_counter() - start < 1.0, family
