@@ -4,8 +4,8 @@ The stages keep the heatmap per approach point and, interpolated, per vertex of 
 mesh (:class:`stages.artifacts.Heatmap`). A generated object's mesh has few, long faces on its
 flat sides (a remote's top is a handful of triangles), so per-vertex values drawn on it come
 out as streaks that say little about where the points were reachable. For display the surface
-is therefore subdivided until no edge is longer than ``max_edge`` and each new vertex takes
-its values from the approach points near it that face the same way (outward normals within
+is therefore subdivided (:func:`bisect_longest_edges`) to about the approach points' spacing and
+each new vertex takes its values from the approach points near it that face the same way (outward normals within
 :data:`NORMAL_AGREEMENT_DEG`): a point on the far side of a thin slab, a few millimetres away,
 does not colour this side. A vertex belongs to the refined (selected) region when its nearest
 such point does, so the region is drawn where its points are, to within one point spacing.
@@ -26,8 +26,11 @@ from stages.artifacts import ApproachSamples, Heatmap
 NORMAL_AGREEMENT_DEG = 60.0
 #: Approach points averaged per display vertex (inverse-square distance weights).
 NEIGHBOURS = 8
-#: Default longest display edge, as a fraction of the object's bounding-box diagonal.
-EDGE_FRACTION = 1.0 / 120.0
+#: Most faces of a display surface: the default edge grows (by EDGE_GROWTH) until the surface fits.
+#: Generated meshes are made of long slivers (a can's side is a fan of 0.2 mm strips), each of which
+#: becomes a row of pieces, so the count depends on the mesh as much as on the edge length.
+FACE_BUDGET = 80_000
+EDGE_GROWTH = 1.4
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,48 @@ def mesh_surface(mesh: trimesh.Trimesh, heatmap: Heatmap | None = None) -> Heatm
     )
 
 
+def bisect_longest_edges(vertices: np.ndarray, faces: np.ndarray, max_edge: float,
+                         max_rounds: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Split every face whose longest edge exceeds ``max_edge`` (m) at that edge's midpoint, until none does.
+
+    Longest-edge bisection: a face becomes two, so a long sliver (a rounded edge's strip, a cap's fan)
+    becomes about 3^k pieces for k halvings of its length instead of the 4^k of splitting every edge
+    (a 100 mm x 1 mm sliver at 5 mm: 162 faces against 512). A midpoint is shared
+    by the faces on both sides of an edge that both split it; where only one side splits, the other
+    side's edge keeps a T-junction, which the renderers draw without a visible gap.
+
+    Returns:
+        vertices (V', 3) (the input's first) and faces (F', 3), same orientation.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    chunks = [vertices]
+    n_vertices = len(vertices)
+    for _ in range(max_rounds):
+        every = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+        chunks = [every]
+        corners = every[faces]  # (F, 3, 3)
+        lengths = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=-1)  # edge k runs from corner k to k+1
+        k = np.argmax(lengths, axis=1)
+        split = lengths[np.arange(len(faces)), k] > max_edge
+        if not split.any():
+            break
+        f = faces[split]
+        kk = k[split]
+        rows = np.arange(len(f))
+        a, b, c = f[rows, kk], f[rows, (kk + 1) % 3], f[rows, (kk + 2) % 3]
+        # One midpoint per undirected edge.
+        key = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+        unique, inverse = np.unique(key, axis=0, return_inverse=True)
+        mid_index = n_vertices + np.arange(len(unique))
+        chunks.append(0.5 * (every[unique[:, 0]] + every[unique[:, 1]]))
+        n_vertices += len(unique)
+        m = mid_index[inverse.ravel()]
+        faces = np.concatenate([faces[~split], np.stack([a, m, c], axis=1), np.stack([m, b, c], axis=1)])
+    every = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+    return every, faces
+
+
 def heatmap_surface(
     mesh: trimesh.Trimesh,
     samples: ApproachSamples,
@@ -81,7 +126,9 @@ def heatmap_surface(
         mesh: the object's mesh (object frame).
         samples: the approach points and their outward normals.
         heatmap: the cluster stage's per-point heatmap (``point_score``, ``point_refined``, ``region``).
-        max_edge: longest edge, metres (default :data:`EDGE_FRACTION` of the bounding-box diagonal).
+        max_edge: longest edge, metres. Default: the approach points' mean spacing, sqrt(area / N)
+            (the heatmap has no detail finer than that), lengthened until the surface has at most
+            :data:`FACE_BUDGET` faces.
         neighbours: approach points considered per vertex.
 
     Raises:
@@ -95,12 +142,18 @@ def heatmap_surface(
                 f"heatmap.{field} has shape {np.asarray(getattr(heatmap, field)).shape}: expected ({n_points},), "
                 "one value per approach point"
             )
-    if max_edge is None:
-        max_edge = EDGE_FRACTION * float(np.linalg.norm(mesh.extents))
-    if not max_edge > 0:
+    if max_edge is not None and not max_edge > 0:
         raise ValueError(f"max_edge = {max_edge!r}: expected a positive length in metres")
-    vertices, faces = trimesh.remesh.subdivide_to_size(np.asarray(mesh.vertices), np.asarray(mesh.faces), max_edge,
-                                                       max_iter=20)
+    V0, F0 = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    if max_edge is not None:
+        vertices, faces = bisect_longest_edges(V0, F0, max_edge)
+    else:
+        edge = math.sqrt(float(mesh.area) / max(n_points, 1))
+        while True:
+            vertices, faces = bisect_longest_edges(V0, F0, edge)
+            if len(faces) <= FACE_BUDGET or len(faces) <= len(F0):
+                break
+            edge *= EDGE_GROWTH
     fine = trimesh.Trimesh(vertices, faces, process=False)
     normals = np.asarray(fine.vertex_normals, dtype=np.float64)
     point_normals = np.asarray(samples.normals, dtype=np.float64)

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from conftest import random_artifact
 
-from pipeline.heatmap_surface import heatmap_surface, mesh_surface
+from pipeline.heatmap_surface import FACE_BUDGET, bisect_longest_edges, heatmap_surface, mesh_surface
 from stages.artifacts import ApproachSamples, Heatmap
 from stages.reach import interpolate_to_vertices
 
@@ -70,7 +70,8 @@ def test_each_side_of_a_thin_slab_takes_its_own_points(slab: trimesh.Trimesh) ->
     bottom = surface.vertices[:, 2] < -EXTENTS[2] / 2 + 1e-9
     interior_top = top & (np.abs(surface.vertices[:, 0]) < 0.05) & (np.abs(surface.vertices[:, 1]) < 0.02)
     assert np.allclose(surface.score[interior_top], 1.0)
-    assert np.allclose(surface.score[bottom & ~top], 0.0)
+    facing_down = bottom & (surface.normals[:, 2] < -0.5)  # the bottom face's own vertices, not the sides'
+    assert facing_down.sum() > 100 and np.allclose(surface.score[facing_down], 0.0)
     # The check can fail: distance alone (the stage's vertex interpolation) mixes the two sides.
     mixed = interpolate_to_vertices(surface.vertices[interior_top], points, heatmap.point_score, 8)
     assert mixed.min() < 0.75
@@ -98,3 +99,37 @@ def test_bad_inputs_name_the_value(slab: trimesh.Trimesh) -> None:
     bad = dataclasses.replace(heatmap, vertex_score=np.zeros(3), vertex_refined=np.zeros(len(slab.vertices)))
     with pytest.raises(ValueError, match="vertex_score"):
         mesh_surface(slab, bad)
+
+
+def test_longest_edge_bisection_cuts_a_sliver_into_a_row() -> None:
+    """A 100 mm x 1 mm sliver: halving the edge length triples the pieces, where splitting every edge
+    (trimesh's subdivide_to_size, the reference) quadruples them; same area, plane and orientation."""
+    V = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.05, 0.001, 0.0]])
+    F = np.array([[0, 1, 2]])
+    counts = {}
+    for edge in (0.005, 0.0025):
+        v, f = bisect_longest_edges(V, F, edge)
+        assert np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=-1).max() <= edge + 1e-12
+        counts[edge] = len(f)
+        every = trimesh.remesh.subdivide_to_size(V, F, edge, max_iter=30)[1]
+        assert len(f) < len(every) / 3
+    assert counts[0.0025] / counts[0.005] <= 3.0, counts
+    v, f = bisect_longest_edges(V, F, 0.005)
+    area = 0.5 * np.linalg.norm(np.cross(v[f][:, 1] - v[f][:, 0], v[f][:, 2] - v[f][:, 0]), axis=1)
+    assert np.isclose(area.sum(), 0.5 * 0.1 * 0.001) and np.allclose(v[:, 2], 0.0)
+    # Orientation kept: every piece's normal points the way the sliver's does (+z).
+    assert (np.cross(v[f][:, 1] - v[f][:, 0], v[f][:, 2] - v[f][:, 0])[:, 2] > 0).all()
+
+
+def test_the_default_surface_stays_within_its_face_budget() -> None:
+    """A can of 4,000 side strips 0.05 mm wide: the default edge grows until the surface fits."""
+    can = trimesh.creation.cylinder(radius=0.03, height=0.17, sections=4000)
+    points, face_ids = trimesh.sample.sample_surface_even(can, 500, seed=0)
+    samples = dataclasses.replace(random_artifact(ApproachSamples), points=np.asarray(points),
+                                  normals=np.asarray(can.face_normals[face_ids]))
+    n = len(points)
+    heatmap = dataclasses.replace(random_artifact(Heatmap), point_score=np.linspace(0, 1, n),
+                                  point_refined=np.zeros(n), region=np.zeros(n, dtype=bool))
+    surface = heatmap_surface(can, samples, heatmap)
+    assert len(can.faces) < len(surface.faces) <= FACE_BUDGET
+    assert np.isclose(trimesh.Trimesh(surface.vertices, surface.faces, process=False).area, can.area)
