@@ -59,7 +59,7 @@ from pipeline.figures import (
     heatmap_face_groups,
     posed_hand_geoms,
 )
-from pipeline.heatmap_surface import heatmap_surface
+from pipeline.heatmap_surface import HeatmapSurface, heatmap_surface
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -290,9 +290,10 @@ def record_heatmap(
     rec = rr.RecordingStream(application_id=application_id)
     rec.save(path, default_blueprint=_blueprint(grasps is not None))
     try:
-        _log_all(rec, obj, samples, reach, heatmap, hand, max_placements)
+        surface = heatmap_surface(obj.mesh, samples, heatmap)
+        _log_all(rec, obj, surface, samples, reach, heatmap, hand, max_placements)
         if grasps is not None:
-            _log_plan(rec, obj, samples, hand, heatmap, grasps, max_grasps)
+            _log_plan(rec, obj, surface, hand, grasps, max_grasps)
         rec.flush()
     finally:
         rec.disconnect()
@@ -346,15 +347,13 @@ def _blueprint(with_plan: bool) -> rrb.Blueprint:
 def _log_plan(
     rec: rr.RecordingStream,
     obj: ObjectModel,
-    samples: ApproachSamples,
+    surface: HeatmapSurface,
     hand: HandModel,
-    heatmap: Heatmap,
     grasps: Grasps,
     max_grasps: int,
 ) -> None:
     """Annealing traces, the combined heatmap mesh and the best grasps (see the module docstring)."""
     # The object as in the PNG figures: the face colours of heatmap_face_groups, on split faces.
-    surface = heatmap_surface(obj.mesh, samples, heatmap)
     faces = surface.faces
     vertices = np.asarray(surface.vertices, dtype=np.float32)[faces.ravel()]
     colors = np.zeros((len(faces), 4), dtype=np.uint8)
@@ -416,6 +415,7 @@ def log_function_marks(rec: rr.RecordingStream, obj: ObjectModel, root: str, dia
 def _log_all(
     rec: rr.RecordingStream,
     obj: ObjectModel,
+    surface: HeatmapSurface,
     samples: ApproachSamples,
     reach: ReachMap,
     heatmap: Heatmap,
@@ -423,7 +423,6 @@ def _log_all(
     max_placements: int,
 ) -> None:
     mesh = obj.mesh
-    surface = heatmap_surface(mesh, samples, heatmap)
     vertices = np.asarray(surface.vertices, dtype=np.float32)
     faces = np.asarray(surface.faces, dtype=np.uint32)
     normals = np.asarray(surface.normals, dtype=np.float32)
