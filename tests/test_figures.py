@@ -277,6 +277,27 @@ def grasp_case(obj: ObjectModel, hand: HandModel, samples: ApproachSamples) -> t
     return heatmap, standin_grasps(obj, hand, reach)
 
 
+def test_grasp_figure_draws_the_heatmap_from_the_approach_points(
+    scan: tuple[ObjectModel, ApproachSamples], shadow: HandModel, tmp_path: Path
+) -> None:
+    """With ``samples`` the grasp figure colours the subdivided surface from the points: red where the region's
+    points are even when the per-vertex arrays say nothing (zeroed here), none without a region."""
+    obj, samples = scan
+    heatmap, grasps = grasp_case(obj, shadow, samples)
+    assert heatmap.region.any()
+    points_only = dataclasses.replace(heatmap, vertex_refined=np.zeros_like(heatmap.vertex_refined))
+    kwargs = {"samples": samples, "n_views": 1, "width": 400, "height": 300, "show_hand": False}
+    with_region = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / "region.png", heatmap=points_only, **kwargs))
+    # The check can fail: from the vertex arrays alone the same heatmap has no red.
+    kwargs_vertices = {k: v for k, v in kwargs.items() if k != "samples"}
+    vertices = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / "vertices.png", heatmap=points_only,
+                                     **kwargs_vertices))
+    assert red_pixels(vertices[56:]) == 0
+    without = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / "none.png", heatmap=no_region(heatmap), **kwargs))
+    assert red_pixels(with_region[56:]) > 0 and red_pixels(without[56:]) == 0
+    assert blue_pixels(without[56:]) > 0.01 * without[56:, :, 0].size
+
+
 def test_grasp_figure_draws_the_posed_hand_where_it_is(
     scan: tuple[ObjectModel, ApproachSamples], hand: HandModel, tmp_path: Path
 ) -> None:
