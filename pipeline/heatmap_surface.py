@@ -86,31 +86,23 @@ def bisect_longest_edges(vertices: np.ndarray, faces: np.ndarray, max_edge: floa
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    chunks = [vertices]
-    n_vertices = len(vertices)
     for _ in range(max_rounds):
-        every = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
-        chunks = [every]
-        corners = every[faces]  # (F, 3, 3)
+        corners = vertices[faces]  # (F, 3, 3)
         lengths = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=-1)  # edge k runs from corner k to k+1
         k = np.argmax(lengths, axis=1)
         split = lengths[np.arange(len(faces)), k] > max_edge
         if not split.any():
             break
-        f = faces[split]
-        kk = k[split]
+        f, kk = faces[split], k[split]
         rows = np.arange(len(f))
         a, b, c = f[rows, kk], f[rows, (kk + 1) % 3], f[rows, (kk + 2) % 3]
         # One midpoint per undirected edge.
-        key = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
-        unique, inverse = np.unique(key, axis=0, return_inverse=True)
-        mid_index = n_vertices + np.arange(len(unique))
-        chunks.append(0.5 * (every[unique[:, 0]] + every[unique[:, 1]]))
-        n_vertices += len(unique)
-        m = mid_index[inverse.ravel()]
+        unique, inverse = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0,
+                                    return_inverse=True)
+        m = len(vertices) + inverse.ravel()
+        vertices = np.concatenate([vertices, 0.5 * (vertices[unique[:, 0]] + vertices[unique[:, 1]])])
         faces = np.concatenate([faces[~split], np.stack([a, m, c], axis=1), np.stack([m, b, c], axis=1)])
-    every = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
-    return every, faces
+    return vertices, faces
 
 
 def heatmap_surface(
