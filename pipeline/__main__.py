@@ -74,7 +74,8 @@ def hydra_main(cfg: DictConfig) -> None:
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
     try:
-        result = run_pipeline(to_plain(cfg), run_dir=run_dir)
+        # Progress bars redraw with carriage returns: on a pipe or a log file they pile up on one line.
+        result = run_pipeline(to_plain(cfg), run_dir=run_dir, show_progress=sys.stderr.isatty())
     except UserInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         if hydra_cfg.mode == RunMode.MULTIRUN:

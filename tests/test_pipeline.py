@@ -96,6 +96,7 @@ def test_cli_runs_then_hits_cache(tmp_path: Path) -> None:
     first = cli(args, tmp_path)
     assert first.returncode == 0, first.stderr
     assert "Traceback" not in first.stderr
+    assert "%|" not in first.stderr  # stderr is a pipe: no progress bars (their redraws pile up on one line)
     (key,) = store_state(store)[1]
     lines = first.stdout.splitlines()
     assert lines[0].startswith("object ycb_drill (ycb:035_power_drill), hand shadow")
