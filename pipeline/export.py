@@ -7,6 +7,10 @@ The dataset folder holds:
 
 - ``grasps.parquet``: one row per planned grasp of every plan result in the snapshot, joined with
   its simulation verdicts where the snapshot has them (columns: :data:`COLUMNS`);
+- ``heatmaps.parquet``: one row per approach point of every heatmap (cluster result) in the
+  snapshot, joined with its reach result: position, normal, reachability and why not, scores,
+  the refined region, the best palm placement and functional-finger joints (columns:
+  :data:`HEATMAP_COLUMNS`); a grasp's ``heatmap_key`` names the heatmap its planner used;
 - ``objects/<name>/``: each object's mesh (``mesh.stl``, metres, object frame) and spec
   (``spec.json``: functional faces, point, direction, finger, mass, friction, content hash);
 - ``hands/<name>/``: each hand's model and metadata files, and ``joint_order.json``;
@@ -34,7 +38,7 @@ import pandas as pd
 
 from pipeline.config import available_options, compose
 from pipeline.store import ArtifactStore, StoreError
-from stages.artifacts import Grasps, SimResults
+from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
@@ -85,6 +89,36 @@ COLUMNS: dict[str, str] = {
     "snapshot": "store snapshot the row was exported from",
     "plan_key": "cache key of the plan result",
     "simulate_key": "cache key of the simulation result (null: not simulated)",
+    "heatmap_key": "cache key of the heatmap the planner used (heatmaps.parquet)",
+}
+
+#: Column -> meaning (units) of heatmaps.parquet, in table order; the dataset card lists them.
+HEATMAP_COLUMNS: dict[str, str] = {
+    "object": "object name (objects/<object>/)",
+    "hand": "hand name (hands/<hand>/)",
+    "functional_finger": "the finger whose reachability the heatmap grades",
+    "point": "approach point index (the sample stage's order)",
+    "position": "approach point on the surface, [x, y, z] metres, object frame",
+    "normal": "outward unit surface normal there, [x, y, z]",
+    "reachable": "some trial put the pad on the functional part, facing t, within joint limits, without penetration",
+    "outcome": "the point's best trial: no_ik, joint_limits, orientation, off_part, penetration or reachable",
+    "trials": "palm placements tried at the point",
+    "score_m2_per_rad2": "weighted directional manipulability of the best reachable trial, m^2/rad^2 (0: unreachable)",
+    "score": "the heatmap: score / the 99th percentile over the points, clipped to [0, 1]",
+    "score_refined": "the refined heatmap: score inside the selected cluster, 0 elsewhere",
+    "cluster": "HDBSCAN label (-1: noise or unreachable)",
+    "in_region": "the point lies in the selected cluster (the planner's palm region)",
+    "palm_position": "palm body origin of the best trial, [x, y, z] metres, object frame",
+    "palm_quat_wxyz": "palm body orientation of the best trial, unit quaternion [w, x, y, z]",
+    "finger_joint_names": "the functional finger's chain joints, palm to fingertip",
+    "finger_joints": "their values in the best trial, radians",
+    "pad_offset_m": "where along the pad's axis it touches, metres (the hand's grasp.yaml pad)",
+    "meeting_point": "where the pad meets the functional part in the best trial, [x, y, z] metres",
+    "position_error_m": "pad to meeting point in the best trial, metres",
+    "angle_error_rad": "pad normal to the function direction in the best trial, radians",
+    "snapshot": "store snapshot the row was exported from",
+    "heatmap_key": "cache key of the cluster result (the heatmap)",
+    "reach_key": "cache key of the reach result",
 }
 
 
@@ -106,8 +140,70 @@ def _simulations(store: ArtifactStore, snapshot: str) -> dict[str, tuple[str, Si
     return out
 
 
-def grasp_rows(plan_key: str, grasps: Grasps, sim: tuple[str, SimResults] | None, snapshot: str) -> list[dict]:
-    """The table rows of one plan result."""
+def heatmap_rows(
+    heatmap_key: str, reach_key: str, heatmap: Heatmap, reach: ReachMap, samples: ApproachSamples, snapshot: str
+) -> list[dict]:
+    """The heatmaps.parquet rows of one cluster result (N approach points)."""
+    n = len(heatmap.point_score)
+    if not len(reach.reachable) == len(samples.points) == n:
+        raise UserInputError(
+            f"heatmap {heatmap_key} has {n} points but its reach result {reach_key} {len(reach.reachable)} and its "
+            f"samples {len(samples.points)}: the store is inconsistent"
+        )
+    rows = []
+    for i in range(n):
+        T = reach.T_object_palm[i]
+        row = {
+            "object": heatmap.object_name,
+            "hand": heatmap.hand_name,
+            "functional_finger": heatmap.finger,
+            "point": i,
+            "position": samples.points[i].astype(np.float64).tolist(),
+            "normal": samples.normals[i].astype(np.float64).tolist(),
+            "reachable": bool(reach.reachable[i]),
+            "outcome": REACH_OUTCOMES[int(reach.outcome[i])],
+            "trials": int(reach.trials),
+            "score_m2_per_rad2": float(reach.score[i]),
+            "score": float(heatmap.point_score[i]),
+            "score_refined": float(heatmap.point_refined[i]),
+            "cluster": int(heatmap.labels[i]),
+            "in_region": bool(heatmap.region[i]),
+            "palm_position": T[:3, 3].astype(np.float64).tolist(),
+            "palm_quat_wxyz": _quat_wxyz(T[:3, :3]),
+            "finger_joint_names": list(reach.joint_names),
+            "finger_joints": reach.finger_joints[i].astype(np.float64).tolist(),
+            "pad_offset_m": float(reach.pad_offset[i]),
+            "meeting_point": reach.meeting_point[i].astype(np.float64).tolist(),
+            "position_error_m": float(reach.position_error[i]),
+            "angle_error_rad": float(reach.angle_error[i]),
+            "snapshot": snapshot,
+            "heatmap_key": heatmap_key,
+            "reach_key": reach_key,
+        }
+        rows.append(row)
+    return rows
+
+
+def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str, str]]:
+    """heatmaps.parquet rows of every cluster result in the snapshot, and their objects' content hashes."""
+    rows: list[dict] = []
+    object_hashes: dict[str, str] = {}
+    for key in store.keys("cluster", snapshot=snapshot):
+        inputs = store.provenance("cluster", key, snapshot=snapshot).get("inputs", {})
+        reach_key, sample_key = inputs.get("reach"), inputs.get("sample")
+        if reach_key is None or sample_key is None:
+            raise UserInputError(f"heatmap {key} does not name its reach and sample results: the store is inconsistent")
+        samples = store.read(ApproachSamples, sample_key, snapshot=snapshot)
+        reach = store.read(ReachMap, reach_key, snapshot=snapshot)
+        rows += heatmap_rows(key, reach_key, store.read(Heatmap, key, snapshot=snapshot), reach, samples, snapshot)
+        object_hashes[samples.object_name] = samples.object_hash
+    return rows, object_hashes
+
+
+def grasp_rows(
+    plan_key: str, grasps: Grasps, sim: tuple[str, SimResults] | None, snapshot: str, heatmap_key: str | None = None
+) -> list[dict]:
+    """The table rows of one plan result (``heatmap_key``: the cluster result its planner used)."""
     rows = []
     for i in range(len(grasps.energy)):
         T = grasps.T_object_palm[i]
@@ -152,7 +248,7 @@ def grasp_rows(plan_key: str, grasps: Grasps, sim: tuple[str, SimResults] | None
             })
         else:
             sim_key = None
-        row.update({"snapshot": snapshot, "plan_key": plan_key, "simulate_key": sim_key})
+        row.update({"snapshot": snapshot, "plan_key": plan_key, "simulate_key": sim_key, "heatmap_key": heatmap_key})
         rows.append({c: row.get(c) for c in COLUMNS})
     return rows
 
@@ -215,13 +311,24 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> pd.DataFra
             objects[grasps.object_name] = _object_for(grasps.object_name, grasps.object_hash)
         if grasps.hand_name not in hands:
             hands[grasps.hand_name] = _hand_for(grasps.hand_name)
-        rows += grasp_rows(key, grasps, sims.get(key), snapshot)
+        heatmap_key = store.provenance("plan", key, snapshot=snapshot).get("inputs", {}).get("cluster")
+        rows += grasp_rows(key, grasps, sims.get(key), snapshot, heatmap_key)
     table = pd.DataFrame(rows, columns=list(COLUMNS))
+    # Every heatmap in the snapshot, the ones no grasp was planned from too (their objects and hands go
+    # into the folder as well, so each row can be rebuilt).
+    heat_rows, heat_objects = _heatmaps(store, snapshot)
+    for name in {row["hand"] for row in heat_rows} - set(hands):
+        hands[name] = _hand_for(name)
+    for name, object_hash in heat_objects.items():
+        if name not in objects:
+            objects[name] = _object_for(name, object_hash)
+    heat_table = pd.DataFrame(heat_rows, columns=list(HEATMAP_COLUMNS))
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         table.to_parquet(tmp / "grasps.parquet", index=False)
+        heat_table.to_parquet(tmp / "heatmaps.parquet", index=False)
         for name, obj in objects.items():
             d = tmp / "objects" / name
             d.mkdir(parents=True)
@@ -241,7 +348,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> pd.DataFra
             order = {"joints": hand.joint_names, "dofs": hand.dof_names,
                      "eigengrasps": [f"eigen{k}" for k in range(len(hand.eigen_basis))]}
             (d / "joint_order.json").write_text(json.dumps(order, indent=1) + "\n")
-        (tmp / "README.md").write_text(dataset_card(table, store, snapshot, objects, hands))
+        (tmp / "README.md").write_text(dataset_card(table, heat_table, store, snapshot, objects, hands))
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -251,6 +358,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> pd.DataFra
 
 def dataset_card(
     table: pd.DataFrame,
+    heat_table: pd.DataFrame,
     store: ArtifactStore,
     snapshot: str,
     objects: dict[str, ObjectModel],
@@ -268,7 +376,12 @@ def dataset_card(
         "",
         f"- Store `{store.path}`, snapshot `{snapshot}`.",
         f"- {len(table)} grasps ({int(table['success'].sum())} functional grasps by the planner's own checks, "
-        f"{simulated} simulated) of {len(objects)} object(s) with {len(hands)} hand(s).",
+        f"{simulated} simulated) of {len(objects)} object(s) with {len(hands)} hand(s); "
+        f"{heat_table['heatmap_key'].nunique()} approach heatmap(s) over {len(heat_table)} approach points "
+        f"({int(heat_table['reachable'].sum())} reachable).",
+        "- Rebuild a heatmap's palm placement: `palm_position` / `palm_quat_wxyz` place the palm body, "
+        "`finger_joints` (named",
+        "  by `finger_joint_names`) pose the functional finger; the hand's other joints are not part of it.",
         "- Frames and units: object frame, metres, radians; quaternions [w, x, y, z].",
         "- Rebuild a grasp: set `joints` (in `hands/<hand>/joint_order.json` order) on the hand model in",
         "  `hands/<hand>/`, and place its palm body at `palm_position` / `palm_quat_wxyz` in the object frame.",
@@ -278,6 +391,7 @@ def dataset_card(
         "| path | what |",
         "|---|---|",
         "| `grasps.parquet` | one row per grasp (columns below) |",
+        "| `heatmaps.parquet` | one row per approach point of each heatmap (columns below) |",
     ]
     lines += [f"| `objects/{n}/` | mesh (`mesh.stl`) and spec (`spec.json`); source `{o.source}` |"
               for n, o in objects.items()]
@@ -291,12 +405,14 @@ def dataset_card(
         "- YCB meshes (objects whose source starts with `ycb`): CC BY 4.0, the YCB Object and Model Set.",
         "- Hand models: see each `hands/<name>/README.md` (authored from public numbers).",
         "",
-        "## Columns",
+        "## Columns of grasps.parquet",
         "",
         "| column | meaning |",
         "|---|---|",
     ]
     lines += [f"| `{c}` | {m} |" for c, m in COLUMNS.items()]
+    lines += ["", "## Columns of heatmaps.parquet", "", "| column | meaning |", "|---|---|"]
+    lines += [f"| `{c}` | {m} |" for c, m in HEATMAP_COLUMNS.items()]
     return "\n".join(lines) + "\n"
 
 

@@ -21,7 +21,7 @@ import torch
 import trimesh
 
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.export import COLUMNS, main
+from pipeline.export import COLUMNS, HEATMAP_COLUMNS, main
 from pipeline.runner import run_pipeline
 from pipeline.store import ArtifactStore
 from stages.artifacts import Grasps
@@ -72,6 +72,60 @@ def test_dataset_round_trip_rebuilds_the_hand_pose(filled, tmp_path: Path) -> No
     spec = json.loads((out / "objects" / "remote" / "spec.json").read_text())
     _, dist, _ = trimesh.proximity.closest_point(mesh, np.asarray([spec["functional_point"]]))
     assert dist[0] < 2e-3
+
+
+def test_heatmaps_table_rebuilds_the_functional_reach(filled, tmp_path: Path) -> None:
+    """Each reachable approach point's palm placement and finger joints, rebuilt from the exported hand
+    folder alone, put the pad on the exported functional part facing t; the points lie on the mesh."""
+    store, grasps, plan_key = filled
+    out = tmp_path / "dataset"
+    assert main(["dataset", "--store", str(store), "--out", str(out)]) == 0
+    heat = pd.read_parquet(out / "heatmaps.parquet")
+    assert list(heat.columns) == list(HEATMAP_COLUMNS)
+    (heatmap_key,) = set(heat["heatmap_key"])
+    assert set(pd.read_parquet(out / "grasps.parquet")["heatmap_key"]) == {heatmap_key}
+    assert len(heat) == 200 and list(heat["point"]) == list(range(200))
+    card = (out / "README.md").read_text()
+    assert all(f"`{c}`" in card for c in HEATMAP_COLUMNS) and "heatmaps.parquet" in card
+
+    # Scores and region as the heatmap defines them.
+    assert heat["score"].between(0.0, 1.0).all() and (heat["score_refined"] <= heat["score"]).all()
+    assert (heat["reachable"] == (heat["outcome"] == "reachable")).all()
+    assert (heat.loc[~heat["reachable"], ["score", "score_m2_per_rad2"]] == 0.0).all().all()
+    assert heat["in_region"].any() and (heat.loc[heat["in_region"], "reachable"]).all()
+    assert (heat.loc[~heat["in_region"], "score_refined"] == 0.0).all()
+
+    # Approach points on the exported mesh, normals along its faces'.
+    mesh = trimesh.load(out / "objects" / "remote" / "mesh.stl")
+    points, normals = np.stack(heat["position"]), np.stack(heat["normal"])
+    _, dist, tri = trimesh.proximity.closest_point(mesh, points)
+    assert dist.max() < 1e-5
+    assert np.median((mesh.face_normals[tri] * normals).sum(-1)) > 0.99
+
+    # The reach, from the exported files only.
+    spec = json.loads((out / "objects" / "remote" / "spec.json").read_text())
+    hand = HandModel.load(out / "hands" / grasps.hand_name / "grasp.yaml")
+    reach_cfg = compose(["+object=remote", "+hand=shadow"])["reach"]
+    f = hand.finger_index(heat["functional_finger"].iloc[0])
+    reachable = heat[heat["reachable"]]
+    assert len(reachable) >= 5
+    for _, row in reachable.iterrows():
+        q = torch.zeros(len(hand.joint_names), dtype=torch.float64)
+        for name, value in zip(row["finger_joint_names"], row["finger_joints"], strict=True):
+            q[hand.joint_names.index(name)] = float(value)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, np.asarray(row["palm_quat_wxyz"], dtype=np.float64))
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.reshape(3, 3), row["palm_position"]
+        poses = hand.forward(q, torch.tensor(T))
+        body = hand.pad_body[f : f + 1]
+        pad = poses.transform_points(body, (hand.pad_point[f] + row["pad_offset_m"] * hand.pad_axis[f])[None])[0]
+        normal = poses.rotate_vectors(body, hand.pad_normal[f : f + 1])[0]
+        meeting = np.asarray(row["meeting_point"])
+        assert np.linalg.norm(pad.numpy() - meeting) <= reach_cfg["position_tolerance"] + 1e-6
+        assert np.linalg.norm(meeting - spec["functional_point"]) <= reach_cfg["meeting_radius"] + 1e-6
+        angle = np.degrees(np.arccos(np.clip(normal.numpy() @ np.asarray(spec["function_direction"]), -1, 1)))
+        assert angle <= reach_cfg["angle_tolerance_deg"] + 1e-6
 
 
 def test_posed_scene_glb_and_mjcf(filled, tmp_path: Path) -> None:
