@@ -293,8 +293,8 @@ def resolve_snapshot(store: ArtifactStore, tag: str | None, snapshot: str | None
     return store.tip()
 
 
-def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> pd.DataFrame:
-    """Write the dataset of ``snapshot`` to ``out`` (atomically); returns the grasp table."""
+def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Write the dataset of ``snapshot`` to ``out`` (atomically); returns the grasp and heatmap tables."""
     if out.exists():
         raise UserInputError(f"--out {str(out)!r} exists: choose a new folder")
     plan_keys = store.keys("plan", snapshot=snapshot)
@@ -353,7 +353,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> pd.DataFra
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return table
+    return table, heat_table
 
 
 def dataset_card(
@@ -452,8 +452,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         store = ArtifactStore(args.store, create=False)
         snapshot = resolve_snapshot(store, args.tag, args.snapshot)
         if args.what == "dataset":
-            table = export_dataset(store, snapshot, args.out)
-            print(f"wrote {args.out}: {len(table)} grasps from snapshot {snapshot}")
+            table, heat_table = export_dataset(store, snapshot, args.out)
+            print(f"wrote {args.out}: {len(table)} grasps and {heat_table['heatmap_key'].nunique()} heatmaps "
+                  f"({len(heat_table)} approach points) from snapshot {snapshot}")
         else:
             path = export_grasp(store, snapshot, args.plan_key, args.row, args.out)
             print(f"wrote {path}")
