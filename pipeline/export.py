@@ -11,6 +11,10 @@ The dataset folder holds:
   snapshot, joined with its reach result: position, normal, reachability and why not, scores,
   the refined region, the best palm placement and functional-finger joints (columns:
   :data:`HEATMAP_COLUMNS`); a grasp's ``heatmap_key`` names the heatmap its planner used;
+- ``heatmaps/<heatmap key>.ply``: each heatmap on its object's surface, subdivided to the approach
+  points' spacing (:func:`pipeline.heatmap_surface.heatmap_surface`): vertex colours as in the
+  figures (blue scale the full heatmap, red the selected region) and vertex properties ``score``
+  and ``refined``;
 - ``objects/<name>/``: each object's mesh (``mesh.stl``, metres, object frame) and spec
   (``spec.json``: functional faces, point, direction, finger, mass, friction, content hash);
 - ``hands/<name>/``: each hand's model and metadata files, and ``joint_order.json``;
@@ -30,13 +34,16 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import trimesh
 
 from pipeline.config import available_options, compose
+from pipeline.heatmap_surface import heatmap_surface
 from pipeline.store import ArtifactStore, StoreError
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import UserInputError
@@ -184,10 +191,34 @@ def heatmap_rows(
     return rows
 
 
-def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str, str]]:
-    """heatmaps.parquet rows of every cluster result in the snapshot, and their objects' content hashes."""
+@dataclass(frozen=True)
+class _StoredHeatmap:
+    key: str
+    heatmap: Heatmap
+    samples: ApproachSamples
+
+
+def heatmap_ply(obj: ObjectModel, samples: ApproachSamples, heatmap: Heatmap) -> bytes:
+    """The heatmap on the object's subdivided surface as binary PLY: colours and ``score`` / ``refined``."""
+    from pipeline.figures import BLUE_HIGH, BLUE_LOW, RED_HIGH, RED_LOW, color_scale  # the figures' palette
+
+    surface = heatmap_surface(obj.mesh, samples, heatmap)
+    rgb = color_scale(surface.score, BLUE_LOW, BLUE_HIGH)
+    inside = surface.refined > 0
+    rgb[inside] = color_scale(surface.refined[inside], RED_LOW, RED_HIGH)
+    mesh = trimesh.Trimesh(surface.vertices, surface.faces, process=False)
+    mesh.visual.vertex_colors = np.column_stack([np.round(255 * rgb), np.full(len(rgb), 255)]).astype(np.uint8)
+    mesh.vertex_attributes["score"] = surface.score.astype(np.float64)
+    mesh.vertex_attributes["refined"] = surface.refined.astype(np.float64)
+    return mesh.export(file_type="ply")
+
+
+def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str, str], list[_StoredHeatmap]]:
+    """heatmaps.parquet rows of every cluster result in the snapshot, their objects' content hashes and
+    the heatmaps with their samples."""
     rows: list[dict] = []
     object_hashes: dict[str, str] = {}
+    stored: list[_StoredHeatmap] = []
     for key in store.keys("cluster", snapshot=snapshot):
         inputs = store.provenance("cluster", key, snapshot=snapshot).get("inputs", {})
         reach_key, sample_key = inputs.get("reach"), inputs.get("sample")
@@ -195,9 +226,11 @@ def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str
             raise UserInputError(f"heatmap {key} does not name its reach and sample results: the store is inconsistent")
         samples = store.read(ApproachSamples, sample_key, snapshot=snapshot)
         reach = store.read(ReachMap, reach_key, snapshot=snapshot)
-        rows += heatmap_rows(key, reach_key, store.read(Heatmap, key, snapshot=snapshot), reach, samples, snapshot)
+        heatmap = store.read(Heatmap, key, snapshot=snapshot)
+        rows += heatmap_rows(key, reach_key, heatmap, reach, samples, snapshot)
         object_hashes[samples.object_name] = samples.object_hash
-    return rows, object_hashes
+        stored.append(_StoredHeatmap(key, heatmap, samples))
+    return rows, object_hashes, stored
 
 
 def grasp_rows(
@@ -316,7 +349,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     table = pd.DataFrame(rows, columns=list(COLUMNS))
     # Every heatmap in the snapshot, the ones no grasp was planned from too (their objects and hands go
     # into the folder as well, so each row can be rebuilt).
-    heat_rows, heat_objects = _heatmaps(store, snapshot)
+    heat_rows, heat_objects, stored_heatmaps = _heatmaps(store, snapshot)
     for name in {row["hand"] for row in heat_rows} - set(hands):
         hands[name] = _hand_for(name)
     for name, object_hash in heat_objects.items():
@@ -329,6 +362,10 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     try:
         table.to_parquet(tmp / "grasps.parquet", index=False)
         heat_table.to_parquet(tmp / "heatmaps.parquet", index=False)
+        for h in stored_heatmaps:
+            (tmp / "heatmaps").mkdir(exist_ok=True)
+            ply = heatmap_ply(objects[h.heatmap.object_name], h.samples, h.heatmap)
+            (tmp / "heatmaps" / f"{h.key}.ply").write_bytes(ply)
         for name, obj in objects.items():
             d = tmp / "objects" / name
             d.mkdir(parents=True)
@@ -392,6 +429,9 @@ def dataset_card(
         "|---|---|",
         "| `grasps.parquet` | one row per grasp (columns below) |",
         "| `heatmaps.parquet` | one row per approach point of each heatmap (columns below) |",
+        "| `heatmaps/<heatmap_key>.ply` | the heatmap on the object's surface subdivided to the approach points' "
+        "spacing: vertex colours (blue scale: the heatmap; red: the selected region) and vertex properties "
+        "`score` and `refined` (> 0 inside the region) |",
     ]
     lines += [f"| `objects/{n}/` | mesh (`mesh.stl`) and spec (`spec.json`); source `{o.source}` |"
               for n, o in objects.items()]

@@ -19,6 +19,7 @@ import pandas as pd
 import pytest
 import torch
 import trimesh
+from scipy.spatial import cKDTree
 
 from pipeline.config import PROJECT_ROOT, compose
 from pipeline.export import COLUMNS, HEATMAP_COLUMNS, main
@@ -101,6 +102,21 @@ def test_heatmaps_table_rebuilds_the_functional_reach(filled, tmp_path: Path) ->
     _, dist, tri = trimesh.proximity.closest_point(mesh, points)
     assert dist.max() < 1e-5
     assert np.median((mesh.face_normals[tri] * normals).sum(-1)) > 0.99
+
+    # The heatmap surface: on the mesh, its region where the region's points are.
+    ply = trimesh.load(out / "heatmaps" / f"{heatmap_key}.ply", process=False)
+    props = ply.metadata["_ply_raw"]["vertex"]["data"]
+    score, refined = np.asarray(props["score"]).ravel(), np.asarray(props["refined"]).ravel()
+    assert len(ply.faces) > len(mesh.faces) and score.shape == refined.shape == (len(ply.vertices),)
+    assert trimesh.proximity.closest_point(mesh, ply.vertices[:: max(1, len(ply.vertices) // 2000)])[1].max() < 1e-5
+    nearest = cKDTree(ply.vertices).query(points)[1]
+    region = heat["in_region"].to_numpy()
+    assert (refined[nearest[region]] > 0).mean() >= 0.8
+    far = cKDTree(points[region]).query(points)[0] > 0.03  # points 3 cm from every region point
+    assert far.any() and (refined[nearest[far]] == 0).all()
+    red = refined > 0
+    assert (ply.visual.vertex_colors[red, 0] > ply.visual.vertex_colors[red, 2]).all()  # red inside, blue outside
+    assert (ply.visual.vertex_colors[~red, 2] > ply.visual.vertex_colors[~red, 0]).all()
 
     # The reach, from the exported files only.
     spec = json.loads((out / "objects" / "remote" / "spec.json").read_text())
