@@ -362,8 +362,9 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     try:
         table.to_parquet(tmp / "grasps.parquet", index=False)
         heat_table.to_parquet(tmp / "heatmaps.parquet", index=False)
+        if stored_heatmaps:
+            (tmp / "heatmaps").mkdir()
         for h in stored_heatmaps:
-            (tmp / "heatmaps").mkdir(exist_ok=True)
             ply = heatmap_ply(objects[h.heatmap.object_name], h.samples, h.heatmap)
             (tmp / "heatmaps" / f"{h.key}.ply").write_bytes(ply)
         for name, obj in objects.items():
