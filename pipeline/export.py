@@ -331,9 +331,9 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     if out.exists():
         raise UserInputError(f"--out {str(out)!r} exists: choose a new folder")
     plan_keys = store.keys("plan", snapshot=snapshot)
-    if not plan_keys:
-        raise UserInputError(f"snapshot {snapshot} of store {str(store.path)!r} holds no plan results: "
-                             "run the plan stage")
+    if not plan_keys and not store.keys("cluster", snapshot=snapshot):
+        raise UserInputError(f"snapshot {snapshot} of store {str(store.path)!r} holds no heatmaps or plan results: "
+                             "run the cluster or plan stage")
     sims = _simulations(store, snapshot)
     rows: list[dict] = []
     objects: dict[str, ObjectModel] = {}

@@ -182,3 +182,27 @@ def test_missing_snapshot_or_tag_is_one_line_and_writes_nothing(filled, tmp_path
     assert proc.stderr.startswith("error: ") and needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists() and not any(tmp_path.iterdir())
     assert [s for s, _ in ArtifactStore(store).history()] == before
+
+
+def test_heatmap_only_snapshot_exports_and_sample_only_is_refused(tmp_path: Path) -> None:
+    """A store of the heatmap stages alone exports its heatmaps (no grasps); one without heatmaps or plans
+    is refused in one line, writing nothing."""
+    store = tmp_path / "store"
+    run_pipeline(compose(["+object=remote", "+hand=shadow", f"store.path={store}", "stages=[sample]", *SMALL]),
+                 show_progress=False, log=lambda line: None)
+    out = tmp_path / "dataset"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(store), "--out", str(out)],
+        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "holds no heatmaps or plan results" in proc.stderr and not out.exists()
+
+    run_pipeline(compose(["+object=remote", "+hand=shadow", f"store.path={store}", "stages=[cluster]", *SMALL]),
+                 show_progress=False, log=lambda line: None)
+    assert main(["dataset", "--store", str(store), "--out", str(out)]) == 0
+    assert len(pd.read_parquet(out / "grasps.parquet")) == 0
+    heat = pd.read_parquet(out / "heatmaps.parquet")
+    assert len(heat) == 200 and set(heat["hand"]) == {"shadow_lite"} and heat["reachable"].any()
+    assert (out / "objects" / "remote" / "mesh.stl").exists() and (out / "hands" / "shadow_lite" / "grasp.yaml").exists()
+    assert len(list((out / "heatmaps").glob("*.ply"))) == 1
