@@ -193,6 +193,8 @@ def heatmap_rows(
 
 @dataclass(frozen=True)
 class _StoredHeatmap:
+    """A cluster result read from the store, with its cache key and the approach samples it grades."""
+
     key: str
     heatmap: Heatmap
     samples: ApproachSamples
