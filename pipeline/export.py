@@ -215,11 +215,11 @@ def heatmap_ply(obj: ObjectModel, samples: ApproachSamples, heatmap: Heatmap) ->
     return mesh.export(file_type="ply")
 
 
-def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str, str], list[_StoredHeatmap]]:
-    """heatmaps.parquet rows of every cluster result in the snapshot, their objects' content hashes and
-    the heatmaps with their samples."""
+def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], set[tuple[str, str]], list[_StoredHeatmap]]:
+    """heatmaps.parquet rows of every cluster result in the snapshot, their objects' (name, content hash)
+    pairs and the heatmaps with their samples."""
     rows: list[dict] = []
-    object_hashes: dict[str, str] = {}
+    object_hashes: set[tuple[str, str]] = set()
     stored: list[_StoredHeatmap] = []
     for key in store.keys("cluster", snapshot=snapshot):
         inputs = store.provenance("cluster", key, snapshot=snapshot).get("inputs", {})
@@ -230,7 +230,7 @@ def _heatmaps(store: ArtifactStore, snapshot: str) -> tuple[list[dict], dict[str
         reach = store.read(ReachMap, reach_key, snapshot=snapshot)
         heatmap = store.read(Heatmap, key, snapshot=snapshot)
         rows += heatmap_rows(key, reach_key, heatmap, reach, samples, snapshot)
-        object_hashes[samples.object_name] = samples.object_hash
+        object_hashes.add((samples.object_name, samples.object_hash))
         stored.append(_StoredHeatmap(key, heatmap, samples))
     return rows, object_hashes, stored
 
@@ -290,7 +290,7 @@ def grasp_rows(
 
 def _object_for(name: str, object_hash: str) -> ObjectModel:
     if name not in available_options("object"):
-        raise UserInputError(f"object {name!r} of a stored grasp has no spec in conf/object/: cannot export its mesh")
+        raise UserInputError(f"object {name!r} of a stored result has no spec in conf/object/: cannot export its mesh")
     obj = load_object(compose([f"+object={name}"])["object"])
     if obj.content_hash() != object_hash:
         raise UserInputError(
@@ -300,13 +300,21 @@ def _object_for(name: str, object_hash: str) -> ObjectModel:
     return obj
 
 
+def _add_object(objects: dict[str, ObjectModel], name: str, object_hash: str) -> None:
+    """Rebuild the object ``name`` into ``objects`` once; every later result of that name must match its hash."""
+    if name not in objects:
+        objects[name] = _object_for(name, object_hash)
+    elif objects[name].content_hash() != object_hash:
+        _object_for(name, object_hash)  # raises: this result was made from another spec
+
+
 def _hand_for(name: str) -> HandModel:
     for option in available_options("hand"):
         metadata = compose([f"+hand={option}"])["hand"]["metadata"]
         hand = HandModel.load(metadata)
         if hand.name == name:
             return hand
-    raise UserInputError(f"hand {name!r} of a stored grasp has no config in conf/hand/: cannot export it")
+    raise UserInputError(f"hand {name!r} of a stored result has no config in conf/hand/: cannot export it")
 
 
 def resolve_snapshot(store: ArtifactStore, tag: str | None, snapshot: str | None) -> str:
@@ -342,8 +350,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     hands: dict[str, HandModel] = {}
     for key in plan_keys:
         grasps = store.read(Grasps, key, snapshot=snapshot)
-        if grasps.object_name not in objects:
-            objects[grasps.object_name] = _object_for(grasps.object_name, grasps.object_hash)
+        _add_object(objects, grasps.object_name, grasps.object_hash)
         if grasps.hand_name not in hands:
             hands[grasps.hand_name] = _hand_for(grasps.hand_name)
         heatmap_key = store.provenance("plan", key, snapshot=snapshot).get("inputs", {}).get("cluster")
@@ -354,9 +361,8 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     heat_rows, heat_objects, stored_heatmaps = _heatmaps(store, snapshot)
     for name in {row["hand"] for row in heat_rows} - set(hands):
         hands[name] = _hand_for(name)
-    for name, object_hash in heat_objects.items():
-        if name not in objects:
-            objects[name] = _object_for(name, object_hash)
+    for name, object_hash in sorted(heat_objects):
+        _add_object(objects, name, object_hash)
     heat_table = pd.DataFrame(heat_rows, columns=list(HEATMAP_COLUMNS))
 
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,7 @@ forward kinematics.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -206,3 +207,20 @@ def test_heatmap_only_snapshot_exports_and_sample_only_is_refused(tmp_path: Path
     assert len(heat) == 200 and set(heat["hand"]) == {"shadow_lite"} and heat["reachable"].any()
     assert (out / "objects" / "remote" / "mesh.stl").exists() and (out / "hands" / "shadow_lite" / "grasp.yaml").exists()
     assert len(list((out / "heatmaps").glob("*.ply"))) == 1
+
+
+def test_a_heatmap_of_an_overridden_object_is_refused(filled, tmp_path: Path) -> None:
+    """A heatmap of the remote made with other parameters than conf/object/remote.yaml, in a store whose
+    shipped remote has grasps, stops the export in one line (it would otherwise be paired with the shipped mesh)."""
+    store, _, _ = filled
+    copy = tmp_path / "store"
+    shutil.copytree(store, copy)
+    run_pipeline(compose(["+object=remote", "+hand=shadow", f"store.path={copy}", "stages=[cluster]",
+                          "object.mesh.params.thickness=0.03", *SMALL]), show_progress=False, log=lambda line: None)
+    out = tmp_path / "dataset"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(copy), "--out", str(out)],
+        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "made from another spec than conf/object/remote.yaml" in proc.stderr and not out.exists()
