@@ -3,7 +3,7 @@
 # Icechunk store (outputs/store), DVC tracks each run's keys.json receipt.
 # Regenerate: python -m pipeline.dvc_stages --skip-unreachable
 # Pairs left out (the hand reaches the functional part from no palm placement):
-#   aerosol x barrett: finger 'f1' of 'barrett' reaches the functional point of 'aerosol' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 14674, joint_limits 14553, orientati
+#   aerosol x barrett: finger 'f1' of 'barrett' reaches the functional point of 'aerosol' from no palm placement: reachable fraction 0 of 500 points x 64 trials (no_ik 20773, joint_limits 8454, orientatio
 stages:
   sample:
     matrix:
@@ -284,6 +284,7 @@ stages:
       - stages/artifacts.py
       - stages/autograsp.py
       - stages/errors.py
+      - stages/grasp_contacts.py
       - stages/grasp_energy.py
       - stages/grasp_quality.py
       - stages/hand_metadata.py

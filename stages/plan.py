@@ -63,9 +63,10 @@ A grasp is a **functional grasp** (``success``) when
 - no collision sphere penetrates the object, and no two fingers' spheres each other, deeper than
   ``max_penetration`` (2 mm); and
 - the holding contacts give force closure: the contacts after closing (collision spheres
-  within ``contact_distance`` of the surface, one per link and ``CONTACT_CELL`` cube) of
-  the palm and the other fingers have a positive Ferrari-Canny epsilon (friction
-  ``friction``, by default the object's, ``cone_edges``-edge cones).
+  within ``contact_distance`` of the surface, one per link and ``CONTACT_CELL`` cube,
+  :mod:`stages.grasp_contacts`) of the palm and the other fingers have a positive
+  Ferrari-Canny epsilon (friction ``friction``, by default the object's, ``cone_edges``-edge
+  cones).
 
 An attempt keeps ``best_k`` grasps: with ``rank = verified`` (default) its functional grasps
 first, each group by energy after closing; with ``rank = energy`` by energy alone (the
@@ -101,6 +102,7 @@ from stages.annealing import (
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.autograsp import close_fingers, closing_dofs
 from stages.errors import ConfigError, StageInputError
+from stages.grasp_contacts import sphere_contacts
 from stages.grasp_energy import (
     EnergyWeights,
     PalmEnergyParams,
@@ -134,13 +136,10 @@ POSTURE_JUMP_FRACTION = 0.25
 PAD_SAMPLES = 7
 #: Orders of an attempt's finished grasps (PlanParams.rank).
 RANKINGS = ("energy", "verified")
-#: Contacts after closing: one per link and cube of this size (object frame), metres.
-CONTACT_CELL = 0.015
 #: Step of the approach to contact, metres.
 APPROACH_STEP = 0.0005
 #: Conservative-advancement steps of the palm-first approach (each closes a tilted gap by a constant fraction).
 PALM_FIRST_ITERATIONS = 40
-DEBUG = False
 
 
 @dataclass(frozen=True)
@@ -802,18 +801,6 @@ def approach_to_contact(
     return T[torch.arange(B, device=hand.device), k]
 
 
-def thin_contacts(points: torch.Tensor, gap: torch.Tensor, body: torch.Tensor) -> torch.Tensor:
-    """(G, S) bool: for each grasp, link and CONTACT_CELL cell of the contact points (G, S, 3), the closest sphere."""
-    cell = torch.floor(points / CONTACT_CELL).to(torch.long)
-    keep = torch.zeros(gap.shape, dtype=torch.bool, device=gap.device)
-    for g in range(points.shape[0]):
-        _, group = torch.unique(torch.cat([body.unsqueeze(-1), cell[g]], dim=-1), dim=0, return_inverse=True)
-        closest = torch.full((int(group.max()) + 1,), math.inf, dtype=gap.dtype, device=gap.device)
-        closest = closest.scatter_reduce(0, group, gap[g], reduce="amin")
-        keep[g] = gap[g] <= closest[group]
-    return keep
-
-
 def finish(
     hand: HandModel,
     energy: GraspEnergy,
@@ -882,35 +869,23 @@ def close_and_measure(
         contact_distance=params.contact_distance, per_dof=True, self_collision=params.self_collision,
     )
     qc = res.q
-    if DEBUG:
-        print("touched", res.touched.tolist())
     terms = energy(qc, T_object_palm)
     t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
     d, angle = functional_metrics(hand, energy, finger, qc, T_object_palm, t)
-    centers = hand.spheres(qc, T_object_palm)
-    dist, _ = energy.sdf(centers)
+    contacts = sphere_contacts(hand, qc, T_object_palm, energy.sdf, params.contact_distance)
+    dist, points, push, touching = contacts.distance, contacts.points, contacts.push, contacts.touching
     # Fingers crossing each other count as penetration too (re-solving the functional finger onto the part
     # can move it into a holding finger; closing stops on other fingers but cannot undo that).
     penetration = torch.maximum((hand.sphere_radius - dist).amax(dim=-1), terms.self_overlap)
-    # Contacts as GraspIt collects them after closing: where the hand's collision geometry (its
-    # spheres) lies within contact_distance of the surface, at the nearest surface point, pushing
-    # along the inward normal.
-    touching = (dist - hand.sphere_radius) <= params.contact_distance  # (G, S)
-    _, grad = energy.sdf(centers)
-    outward = grad / torch.linalg.norm(grad, dim=-1, keepdim=True).clamp_min(1e-12)
-    points = centers - dist.unsqueeze(-1) * outward
-    # Neighbouring spheres of one link touch together: keep one contact per link and CONTACT_CELL
-    # cube of the object frame (the closest sphere), which leaves the wrench hull's shape.
-    touching = touching & thin_contacts(points, dist - hand.sphere_radius, hand.sphere_body)
     center_t = torch.as_tensor(object_center, dtype=hand.dtype, device=hand.device)
     kw = dict(friction=friction, object_center=center_t, object_radius=object_radius, edges=params.cone_edges)
     if holding_only:
         eps, vol = torch.zeros_like(dist[:, 0]), torch.zeros_like(dist[:, 0])
     else:
-        eps, vol = epsilon_volume(points, -outward, touching, **kw)
+        eps, vol = epsilon_volume(points, push, touching, **kw)
     hold = touching & energy.holding_spheres.unsqueeze(0)
     # The retries rank variants by the holding epsilon alone: grasps provably open skip the hull.
-    eps_h, vol_h = epsilon_volume(points, -outward, hold, **kw, volume=not holding_only)
+    eps_h, vol_h = epsilon_volume(points, push, hold, **kw, volume=not holding_only)
     links = torch.zeros(touching.shape[0], hand.tree.n_bodies, dtype=hand.dtype, device=hand.device)
     links = links.index_add_(1, hand.sphere_body, touching.to(hand.dtype)) > 0
     a = hand.dofs_from_joints(qc)

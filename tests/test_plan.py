@@ -311,15 +311,6 @@ def test_approach_to_contact_stops_when_the_palm_touches(box_case: dict[str, Any
     assert torch.equal(out[1], away[0])  # no palm contact within reach: the pose is kept
 
 
-def test_contacts_are_thinned_to_one_per_link_and_cell() -> None:
-    points = torch.tensor([[[0.001, 0.0, 0.0], [0.004, 0.0, 0.0], [0.001, 0.0, 0.0], [0.031, 0.0, 0.0]]], dtype=f64)
-    gap = torch.tensor([[0.0005, 0.0001, 0.0002, 0.0003]], dtype=f64)
-    body = torch.tensor([3, 3, 4, 3])
-    keep = plan.thin_contacts(points, gap, body)
-    # Spheres 0 and 1 share link 3 and a cell: the closer (1) stays; 2 is on another link, 3 in another cell.
-    assert keep.tolist() == [[False, True, True, True]]
-
-
 # --- planning the test object ----------------------------------------------------------------------
 
 SMALL = plan.PlanParams(attempts=5)  # the default planner
