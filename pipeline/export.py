@@ -11,6 +11,10 @@ The dataset folder holds:
   snapshot, joined with its reach result: position, normal, reachability and why not, scores,
   the refined region, the best palm placement and functional-finger joints (columns:
   :data:`HEATMAP_COLUMNS`); a grasp's ``heatmap_key`` names the heatmap its planner used;
+- ``contacts.parquet``: one row per contact of every grasp in ``grasps.parquet`` (the link, its finger
+  and role, the surface point, the push direction, the gap), recomputed from the stored grasp with
+  the plan stage's own rule and its ``contact_distance`` (:mod:`pipeline.contact_report`; columns:
+  :data:`CONTACT_COLUMNS`);
 - ``heatmaps/<heatmap key>.ply``: each heatmap on its object's surface, subdivided to the approach
   points' spacing (:func:`pipeline.heatmap_surface.heatmap_surface`): vertex colours as in the
   figures (blue scale the full heatmap, red the selected region) and vertex properties ``score``
@@ -43,12 +47,14 @@ import pandas as pd
 import trimesh
 
 from pipeline.config import available_options, compose
+from pipeline.contact_report import grasp_contacts
 from pipeline.heatmap_surface import heatmap_surface
 from pipeline.store import ArtifactStore, StoreError
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
+from stages.plan import PlanParams
 
 EXIT_USER_ERROR = 2
 
@@ -127,6 +133,36 @@ HEATMAP_COLUMNS: dict[str, str] = {
     "heatmap_key": "cache key of the cluster result (the heatmap)",
     "reach_key": "cache key of the reach result",
 }
+
+
+#: Column -> meaning (units) of contacts.parquet, in table order; the dataset card lists them.
+CONTACT_COLUMNS: dict[str, str] = {
+    "plan_key": "cache key of the grasp's plan result (with attempt and rank: its row in grasps.parquet)",
+    "attempt": "the grasp's planner attempt",
+    "rank": "the grasp's position within its attempt",
+    "link": "hand body touching (a link of hands/<hand>/)",
+    "finger": "its finger (null: the palm)",
+    "role": "palm, holding (another finger) or functional (the functional finger)",
+    "point": "surface point touched, [x, y, z] metres, object frame (from the SDF grid: within half its spacing, "
+             "up to about two spacings at concave edges)",
+    "push": "unit direction the contact pushes the object (the inward surface normal), object frame",
+    "gap_m": "the collision sphere's distance to the surface minus its radius, metres (negative: penetrating)",
+    "sphere": "index of that collision sphere (the hand model's sphere order)",
+}
+
+
+def contact_rows(plan_key: str, grasps: Grasps, hand: HandModel, samples: ApproachSamples,
+                 contact_distance: float) -> list[dict]:
+    """The contacts table rows of one plan result (``contact_distance``: its plan's, metres)."""
+    rows = []
+    for i in range(len(grasps.energy)):
+        for c in grasp_contacts(hand, samples, grasps, i, contact_distance):
+            rows.append({
+                "plan_key": plan_key, "attempt": int(grasps.attempt[i]), "rank": int(grasps.rank[i]),
+                "link": c.link, "finger": c.finger, "role": c.role, "point": c.point.astype(np.float64).tolist(),
+                "push": c.push.astype(np.float64).tolist(), "gap_m": c.gap, "sphere": c.sphere,
+            })
+    return rows
 
 
 def _quat_wxyz(R: np.ndarray) -> list[float]:
@@ -336,8 +372,11 @@ def resolve_snapshot(store: ArtifactStore, tag: str | None, snapshot: str | None
     return store.tip()
 
 
-def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Write the dataset of ``snapshot`` to ``out`` (atomically); returns the grasp and heatmap tables."""
+def export_dataset(
+    store: ArtifactStore, snapshot: str, out: Path
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Write the dataset of ``snapshot`` to ``out`` (atomically); returns the grasp, heatmap and contact tables."""
+
     if out.exists():
         raise UserInputError(f"--out {str(out)!r} exists: choose a new folder")
     plan_keys = store.keys("plan", snapshot=snapshot)
@@ -346,6 +385,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
                              "run the cluster or plan stage")
     sims = _simulations(store, snapshot)
     rows: list[dict] = []
+    contacts: list[dict] = []
     objects: dict[str, ObjectModel] = {}
     hands: dict[str, HandModel] = {}
     for key in plan_keys:
@@ -353,9 +393,14 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
         _add_object(objects, grasps.object_name, grasps.object_hash)
         if grasps.hand_name not in hands:
             hands[grasps.hand_name] = _hand_for(grasps.hand_name)
-        heatmap_key = store.provenance("plan", key, snapshot=snapshot).get("inputs", {}).get("cluster")
-        rows += grasp_rows(key, grasps, sims.get(key), snapshot, heatmap_key)
+        provenance = store.provenance("plan", key, snapshot=snapshot)
+        inputs = provenance.get("inputs", {})
+        rows += grasp_rows(key, grasps, sims.get(key), snapshot, inputs.get("cluster"))
+        samples = store.read(ApproachSamples, inputs["sample"], snapshot=snapshot)
+        contact_distance = PlanParams.from_config(provenance["config"]["plan"]).contact_distance
+        contacts += contact_rows(key, grasps, hands[grasps.hand_name], samples, contact_distance)
     table = pd.DataFrame(rows, columns=list(COLUMNS))
+    contact_table = pd.DataFrame(contacts, columns=list(CONTACT_COLUMNS))
     # Every heatmap in the snapshot, the ones no grasp was planned from too (their objects and hands go
     # into the folder as well, so each row can be rebuilt).
     heat_rows, heat_objects, stored_heatmaps = _heatmaps(store, snapshot)
@@ -370,6 +415,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     try:
         table.to_parquet(tmp / "grasps.parquet", index=False)
         heat_table.to_parquet(tmp / "heatmaps.parquet", index=False)
+        contact_table.to_parquet(tmp / "contacts.parquet", index=False)
         if stored_heatmaps:
             (tmp / "heatmaps").mkdir()
         for h in stored_heatmaps:
@@ -399,7 +445,7 @@ def export_dataset(store: ArtifactStore, snapshot: str, out: Path) -> tuple[pd.D
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return table, heat_table
+    return table, heat_table, contact_table
 
 
 def dataset_card(
@@ -438,6 +484,7 @@ def dataset_card(
         "|---|---|",
         "| `grasps.parquet` | one row per grasp (columns below) |",
         "| `heatmaps.parquet` | one row per approach point of each heatmap (columns below) |",
+        "| `contacts.parquet` | one row per contact of each grasp: link, role, point, push direction (columns below) |",
         "| `heatmaps/<heatmap_key>.ply` | the heatmap on the object's surface subdivided to the approach points' "
         "spacing: vertex colours (blue scale: the heatmap; red: the selected region) and vertex properties "
         "`score` and `refined` (> 0 inside the region) |",
@@ -462,6 +509,8 @@ def dataset_card(
     lines += [f"| `{c}` | {m} |" for c, m in COLUMNS.items()]
     lines += ["", "## Columns of heatmaps.parquet", "", "| column | meaning |", "|---|---|"]
     lines += [f"| `{c}` | {m} |" for c, m in HEATMAP_COLUMNS.items()]
+    lines += ["", "## Columns of contacts.parquet", "", "| column | meaning |", "|---|---|"]
+    lines += [f"| `{c}` | {m} |" for c, m in CONTACT_COLUMNS.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -501,9 +550,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         store = ArtifactStore(args.store, create=False)
         snapshot = resolve_snapshot(store, args.tag, args.snapshot)
         if args.what == "dataset":
-            table, heat_table = export_dataset(store, snapshot, args.out)
-            print(f"wrote {args.out}: {len(table)} grasps and {heat_table['heatmap_key'].nunique()} heatmaps "
-                  f"({len(heat_table)} approach points) from snapshot {snapshot}")
+            table, heat_table, contact_table = export_dataset(store, snapshot, args.out)
+            print(f"wrote {args.out}: {len(table)} grasps ({len(contact_table)} contacts) and "
+                  f"{heat_table['heatmap_key'].nunique()} heatmaps ({len(heat_table)} approach points) "
+                  f"from snapshot {snapshot}")
         else:
             path = export_grasp(store, snapshot, args.plan_key, args.row, args.out)
             print(f"wrote {path}")

@@ -42,6 +42,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
+from pipeline.contact_report import GraspContact, grasp_joint_values  # noqa: E402
 from pipeline.heatmap_surface import HeatmapSurface, heatmap_surface, mesh_surface  # noqa: E402
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults, format_epsilon  # noqa: E402
 from stages.hand_model import HandModel  # noqa: E402
@@ -407,11 +408,13 @@ def _scene(
     width: int,
     height: int,
     hand_colors: Sequence[Sequence[float]] | None = None,
+    contacts: Sequence[GraspContact] = (),
 ) -> mujoco.MjModel:
     """Compile the figure's scene: object colour bins (faces of ``surface``), functional point and t, hand
-    geoms, cameras.
+    geoms, contacts, cameras.
 
-    ``hand_colors`` (one RGBA per hand geom) defaults to :data:`HAND_RGBA` for all.
+    ``hand_colors`` (one RGBA per hand geom) defaults to :data:`HAND_RGBA` for all. Each of ``contacts``
+    is a dot on the surface with a stick outside it along its push (:data:`CONTACT_RGBA`).
     """
     spec = mujoco.MjSpec()
     spec.modelname = "figure"
@@ -469,6 +472,18 @@ def _scene(
             rgba=list(POINT_RGBA),
         )
 
+    for k, c in enumerate(contacts):
+        push = np.asarray(c.push, dtype=np.float64)
+        point = np.asarray(c.point, dtype=np.float64)
+        _add_visual_geom(spec, name=f"contact{k}_dot", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.6 * r, 0, 0],
+                         pos=point.tolist(), rgba=list(CONTACT_RGBA))
+        stick = 0.6 * length  # long enough to show past the link that touches
+        _add_visual_geom(
+            spec, name=f"contact{k}_stick", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.25 * r, stick / 2, 0],
+            pos=(point - push * stick / 2).tolist(), quat=_rotation_to_quat(frame_from_z(push)).tolist(),
+            rgba=list(CONTACT_RGBA),
+        )
+
     for k, geom in enumerate(hand_geoms):
         kwargs: dict[str, object] = {
             "pos": geom.T[:3, 3].tolist(),
@@ -519,17 +534,43 @@ def _ensure_egl() -> None:
         gl_context.GLContext = GLContext  # type: ignore[attr-defined]
 
 
-def _render_views(model: mujoco.MjModel, n_views: int, width: int, height: int) -> list[np.ndarray]:
-    """RGB images (height, width, 3) uint8 of the model's cameras 0..n_views-1."""
+def _render_views(
+    model: mujoco.MjModel, n_views: int, width: int, height: int, segmentation: bool = False
+) -> list[np.ndarray]:
+    """RGB images (height, width, 3) uint8 of the model's cameras 0..n_views-1; with ``segmentation``
+    MuJoCo's segmentation images instead, (height, width, 2) int32: object id and type per pixel (-1: none)."""
     _ensure_egl()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     images = []
     with mujoco.Renderer(model, height=height, width=width) as renderer:
+        if segmentation:
+            renderer.enable_segmentation_rendering()
         for k in range(n_views):
             renderer.update_scene(data, camera=k)
             images.append(renderer.render().copy())
     return images
+
+
+def _overlay_contacts(
+    images: list[np.ndarray], model: mujoco.MjModel, width: int, height: int
+) -> list[np.ndarray]:
+    """``images`` with the contact geoms of ``model`` (a scene without the hand, same cameras) painted on top.
+
+    Contacts lie under the links that touch, so they are taken from the hand-less scene where the
+    object alone hides them: a contact on the object's far side stays hidden, one under a finger shows.
+    """
+    ids = [g for g in range(model.ngeom) if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+           .startswith("contact")]
+    colour = _render_views(model, len(images), width, height)
+    segments = _render_views(model, len(images), width, height, segmentation=True)
+    out = []
+    for image, rgb, seg in zip(images, colour, segments, strict=True):
+        mask = np.isin(seg[..., 0], ids) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+        image = image.copy()
+        image[mask] = rgb[mask]
+        out.append(image)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -683,6 +724,8 @@ GRASP_HAND_RGBA = (0.52, 0.52, 0.56, 0.72)
 FUNCTIONAL_FINGER_RGBA = (0.96, 0.55, 0.08, 0.85)
 #: Object colour when no heatmap is given.
 PLAIN_RGBA = (*BLUE_LOW, 1.0)
+#: Contacts of a grasp (:mod:`pipeline.contact_report`): a dot on the surface and its push as a short stick.
+CONTACT_RGBA = (0.78, 0.05, 0.58, 1.0)
 
 
 def finger_bodies(hand: HandModel, finger: str) -> set[int]:
@@ -702,22 +745,6 @@ def finger_bodies(hand: HandModel, finger: str) -> set[int]:
         if a == root:
             out.add(b)
     return out
-
-
-def grasp_joint_values(hand: HandModel, grasps: Grasps, index: int) -> np.ndarray:
-    """Joint values (n_joints,), radians, of grasp row ``index`` in :attr:`HandModel.joint_names` order.
-
-    ``grasps.joints`` columns follow ``grasps.joint_names``; they are matched to the hand by name.
-
-    Raises:
-        ValueError: the grasps' joints are not the hand's.
-    """
-    if sorted(grasps.joint_names) != sorted(hand.joint_names):
-        raise ValueError(
-            f"grasps' joints {grasps.joint_names} are not the joints of hand {hand.name!r} ({hand.joint_names})"
-        )
-    row = np.asarray(grasps.joints[index], dtype=np.float64)
-    return np.array([row[grasps.joint_names.index(name)] for name in hand.joint_names])
 
 
 def grasp_views(
@@ -835,7 +862,8 @@ def grasp_caption(
 
 
 def _draw_grasp_legend(
-    draw: ImageDraw.ImageDraw, lines: Sequence[str], width: int, band: int, heatmap: bool, region: bool
+    draw: ImageDraw.ImageDraw, lines: Sequence[str], width: int, band: int, heatmap: bool, region: bool,
+    contacts: bool = False,
 ) -> None:
     """Caption lines and the colour legend in the top band (``width`` x ``band`` pixels)."""
     rows = len(lines) + 1
@@ -869,6 +897,8 @@ def _draw_grasp_legend(
         ((0.66, 0.66, 0.69), "hand"),
         (FUNCTIONAL_FINGER_RGBA, "functional finger"),
     ]
+    if contacts:
+        swatches.append((CONTACT_RGBA, "contacts, push direction"))
     for rgb, text in swatches:
         draw.rectangle([x, y + 1, x + h, y + h], fill=tuple(int(255 * v) for v in rgb[:3]))
         x += h + 4
@@ -886,6 +916,7 @@ def render_grasp(
     samples: ApproachSamples | None = None,
     index: int | None = None,
     sim: SimResults | None = None,
+    contacts: Sequence[GraspContact] | None = None,
     n_views: int = 3,
     show_hand: bool = True,
     width: int = 1350,
@@ -913,6 +944,8 @@ def render_grasp(
         index: grasp row to draw; default :meth:`Grasps.best_index` (the lowest-energy
             functional grasp, else the lowest-energy grasp).
         sim: the simulate stage's result over the same grasps (optional), for the caption.
+        contacts: the contacts of grasp ``index`` (:func:`pipeline.contact_report.grasp_contacts`), drawn
+            as dots with sticks along their pushes (optional; with ``show_hand`` only).
         n_views: 1, 2 or 3 views.
         show_hand: False draws the same views without the hand (for comparisons).
         width, height: image size, pixels.
@@ -954,9 +987,12 @@ def render_grasp(
     views = grasp_views(obj, geoms, functional, n_views, view_w / view_h)
     colors = [FUNCTIONAL_FINGER_RGBA if f else GRASP_HAND_RGBA for f in functional]
     shown = geoms if show_hand else []
-    model = _scene(obj, surface, groups, shown, None, views, view_w, view_h,
-                   hand_colors=colors if show_hand else None)
+    model = _scene(obj, surface, groups, shown, None, views, view_w, view_h, hand_colors=colors if show_hand else None)
     images = _render_views(model, len(views), view_w, view_h)
+    marks = list(contacts or []) if show_hand else []
+    if marks:
+        bare = _scene(obj, surface, groups, [], None, views, view_w, view_h, contacts=marks)
+        images = _overlay_contacts(images, bare, view_w, view_h)
 
     canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
     draw = ImageDraw.Draw(canvas)
@@ -970,7 +1006,7 @@ def render_grasp(
             draw.line([(k * view_w, band), (k * view_w, height)], fill=(215, 215, 215))
     _draw_grasp_legend(
         draw, grasp_caption(obj, hand, grasps, i, sim), width, band, heatmap is not None,
-        any(g.refined for g in groups),
+        any(g.refined for g in groups), bool(marks),
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     canvas.save(path)

@@ -43,6 +43,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pipeline.contact_report import grasp_joint_values
 from pipeline.figures import (
     BLUE_HIGH,
     BLUE_LOW,
@@ -54,7 +55,6 @@ from pipeline.figures import (
     color_scale,
     finger_bodies,
     grasp_caption,
-    grasp_joint_values,
     hand_joint_values,
     heatmap_face_groups,
     posed_hand_geoms,

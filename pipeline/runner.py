@@ -28,11 +28,13 @@ from tqdm import tqdm
 
 from pipeline.cache_keys import cache_key
 from pipeline.config import PROJECT_ROOT, available_options
+from pipeline.contact_report import ContactReport, contact_report, contact_summary
 from pipeline.stage_graph import ORDER, STAGES, StageContext
 from pipeline.store import ArtifactStore
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
+from stages.plan import PlanParams
 
 #: Simulation steps per frame of a run's rollout recording and animation (2 ms steps: 25 frames/s).
 ROLLOUT_FRAME_EVERY = 20
@@ -60,6 +62,8 @@ class RunResult:
     snapshot: str
     artifacts: dict[str, Any] = field(default_factory=dict)
     run_dir: Path | None = None
+    #: The plan result's contacts (:mod:`pipeline.contact_report`); None without a plan result.
+    contacts: ContactReport | None = None
 
     def status(self) -> dict[str, str]:
         """Stage name -> "computed" / "cached"."""
@@ -223,11 +227,11 @@ def run_pipeline(
     tag = store_cfg.get("tag")
     if tag:
         store.tag(str(tag))
-    result = RunResult(outcomes, store.path, store.tip(), artifacts, run_dir)
+    result = RunResult(outcomes, store.path, store.tip(), artifacts, run_dir, plan_contacts(cfg, obj, hand, artifacts))
     for line in summary_lines(result, obj, hand):
         log(line)
     if run_dir is not None:
-        for line in write_views(cfg.get("outputs") or {}, run_dir, obj, hand, artifacts, cfg):
+        for line in write_views(cfg.get("outputs") or {}, run_dir, obj, hand, artifacts, cfg, result.contacts):
             log(line)
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -253,6 +257,18 @@ def run_pipeline(
 EXECUTION_LOG = "execute_log.jsonl"
 
 
+def plan_contacts(
+    cfg: Mapping[str, Any], obj: ObjectModel, hand: HandModel | None, artifacts: Mapping[str, Any]
+) -> ContactReport | None:
+    """The contacts of a run's plan result, with the plan's contact distance and friction; None without one."""
+    grasps = artifacts.get("plan")
+    if grasps is None or hand is None or "sample" not in artifacts or len(grasps.energy) == 0:
+        return None
+    params = PlanParams.from_config(cfg["plan"])
+    friction = obj.friction if params.friction is None else params.friction
+    return contact_report(hand, artifacts["sample"], grasps, params.contact_distance, friction)
+
+
 def write_execution_log(run_dir: Path, result: Any) -> Path:
     """Write the execution's command and state log (one JSON object per line) into the run folder."""
     path = run_dir / EXECUTION_LOG
@@ -267,6 +283,7 @@ def write_views(
     hand: HandModel | None,
     artifacts: Mapping[str, Any],
     cfg: Mapping[str, Any] | None = None,
+    contacts: ContactReport | None = None,
 ) -> list[str]:
     """Heatmap figure (PNG) and rerun recording (.rrd) of a run with a cluster result; with a plan result
     the best grasp's figure (``grasp_<object>_<hand>.png``) and, in the recording, the annealing traces
@@ -296,6 +313,7 @@ def write_views(
                 path = render_grasp(
                     obj, hand, grasps, run_dir / f"grasp_{obj.name}_{hand.name}.png",
                     heatmap=artifacts["cluster"], samples=artifacts["sample"], sim=artifacts.get("simulate"),
+                    contacts=None if contacts is None else contacts.contacts,
                 )
                 lines.append(f"grasp figure {path} (grasp {grasps.best_index()})")
             except Exception as exc:  # rendering needs EGL; the results are already stored
@@ -362,6 +380,9 @@ def summary_lines(result: RunResult, obj: ObjectModel, hand: HandModel | None) -
         f"{computed} computed, {len(result.outcomes) - computed} from cache; "
         f"store {result.store_path} at snapshot {result.snapshot}"
     )
+    if result.contacts is not None:
+        c = result.contacts
+        lines.append(f"contacts of grasp {c.shown}: {contact_summary(c.contacts, c.friction)}")
     if result.run_dir is not None:
         lines.append(f"run folder {result.run_dir}")
     return lines
@@ -382,6 +403,7 @@ def summary_record(result: RunResult, obj: ObjectModel, hand: HandModel | None) 
         "store": str(result.store_path),
         "snapshot": result.snapshot,
         "stages": stages,
+        "contacts": None if result.contacts is None else result.contacts.record(),
         # Where and when: figures from a busy machine are not comparable with an idle one's.
         "machine": {
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -406,4 +428,6 @@ def summary_markdown(result: RunResult, obj: ObjectModel, hand: HandModel | None
     ]
     for o in result.outcomes:
         lines.append(f"| {o.name} | {o.status} | {o.seconds:.2f} | `{o.key}` | {o.summary} |")
+    if result.contacts is not None:
+        lines += result.contacts.markdown(result.artifacts["plan"])
     return lines

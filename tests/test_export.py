@@ -23,7 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.export import COLUMNS, HEATMAP_COLUMNS, main
+from pipeline.export import COLUMNS, CONTACT_COLUMNS, HEATMAP_COLUMNS, main
 from pipeline.runner import run_pipeline
 from pipeline.store import ArtifactStore
 from stages.artifacts import Grasps
@@ -74,6 +74,47 @@ def test_dataset_round_trip_rebuilds_the_hand_pose(filled, tmp_path: Path) -> No
     spec = json.loads((out / "objects" / "remote" / "spec.json").read_text())
     _, dist, _ = trimesh.proximity.closest_point(mesh, np.asarray([spec["functional_point"]]))
     assert dist[0] < 2e-3
+
+
+def test_contacts_table_rebuilds_from_the_exported_hand_and_mesh(filled, tmp_path: Path) -> None:
+    """Each exported contact lies where the exported hand, posed by its grasp's row, meets the exported mesh
+    (trimesh's exact closest points, not the SDF grid the export read)."""
+    store, grasps, plan_key = filled
+    out = tmp_path / "dataset"
+    assert main(["dataset", "--store", str(store), "--out", str(out)]) == 0
+    table, contacts = pd.read_parquet(out / "grasps.parquet"), pd.read_parquet(out / "contacts.parquet")
+    assert list(contacts.columns) == list(CONTACT_COLUMNS)
+    card = (out / "README.md").read_text()
+    assert "contacts.parquet" in card and all(f"`{c}`" in card for c in CONTACT_COLUMNS)
+    hand = HandModel.load(out / "hands" / grasps.hand_name / "grasp.yaml")
+    mesh = trimesh.load(out / "objects" / "remote" / "mesh.stl")
+    errors: list[np.ndarray] = []
+    for _, row in table.iterrows():
+        mine = contacts[(contacts["plan_key"] == row["plan_key"]) & (contacts["attempt"] == row["attempt"])
+                        & (contacts["rank"] == row["rank"])]
+        assert mine["link"].nunique() == row["contact_count"]
+        if mine.empty:
+            continue
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, np.asarray(row["palm_quat_wxyz"], dtype=np.float64))
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.reshape(3, 3), row["palm_position"]
+        centers = hand.spheres(torch.tensor(np.asarray(row["joints"])), torch.tensor(T)).numpy()[mine["sphere"]]
+        closest, dist, _ = trimesh.proximity.closest_point(mesh, centers)
+        radius = hand.sphere_radius.numpy()[mine["sphere"]]
+        points, gaps = np.stack(mine["point"].to_numpy()), mine["gap_m"].to_numpy()
+        # Nearly all within half the 2.5 mm SDF grid spacing; at concave edges (the button's rim) the grid's
+        # blurred gradient moves the nearest point by up to about two spacings.
+        error = np.linalg.norm(points - closest, axis=1)
+        errors.append(error)
+        assert error.max() < 5e-3
+        outside = ~mesh.contains(centers) & (dist > 1e-3)
+        assert np.abs(gaps - (dist - radius))[outside].max(initial=0.0) < 0.5e-3
+        bodies = [hand.tree.body_names[int(b)] for b in hand.sphere_body[mine["sphere"].to_numpy()]]
+        assert bodies == mine["link"].tolist()
+        assert ((mine["role"] == "palm") == (mine["link"] == hand.tree.body_names[hand.palm_body])).all()
+    assert len(contacts) >= 5 and set(contacts["role"]) <= {"palm", "holding", "functional"}
+    assert np.mean(np.concatenate(errors) < 1.25e-3) >= 0.9
 
 
 def test_heatmaps_table_rebuilds_the_functional_reach(filled, tmp_path: Path) -> None:

@@ -20,13 +20,13 @@ from synthetic import synthetic_results
 
 from pipeline import figures
 from pipeline.config import compose
+from pipeline.contact_report import GraspContact, grasp_contacts, grasp_joint_values
 from pipeline.figures import (
     HEATMAP_BINS,
     REFINED_BINS,
     best_point,
     finger_bodies,
     grasp_caption,
-    grasp_joint_values,
     grasp_views,
     hand_joint_values,
     heatmap_face_groups,
@@ -344,6 +344,39 @@ def test_grasp_figure_draws_the_posed_hand_where_it_is(
     other = load_rgb(render_grasp(obj, hand, grasps, tmp_path / "other.png", heatmap=heatmap, index=0,
                                   width=width, height=height))
     assert (np.abs(other[band:] - a[band:]).max(axis=2) > 30).mean() > 0.005
+
+
+def magenta_pixels(img: np.ndarray) -> int:
+    """Pixels of the contact marks' magenta (:data:`pipeline.figures.CONTACT_RGBA`, shaded)."""
+    r, g, b = img[..., 0].astype(int), img[..., 1].astype(int), img[..., 2].astype(int)
+    return int(np.sum((r > g + 60) & (b > g + 40) & (g < 60)))
+
+
+def test_grasp_figure_marks_the_contacts_the_object_does_not_hide(
+    scan: tuple[ObjectModel, ApproachSamples], shadow: HandModel, tmp_path: Path
+) -> None:
+    obj, samples = scan
+    heatmap, grasps = grasp_case(obj, shadow, samples)
+    i = grasps.best_index()
+    contacts = grasp_contacts(shadow, samples, grasps, i, 0.002)
+    assert contacts, "the stand-in grasp's palm sits on the surface: it touches"
+    width, height = 500, 400
+    band = max(56, height // 6)
+    kwargs = {"heatmap": heatmap, "samples": samples, "n_views": 1, "width": width, "height": height}
+    marked = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / "marked.png", contacts=contacts, **kwargs))
+    plain = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / "plain.png", **kwargs))
+    assert magenta_pixels(plain[band:]) == 0 and magenta_pixels(marked[band:]) > 30
+    # The marks show through the hand (the links that touch lie over them) but not through the object: a
+    # contact on the vertex nearest the camera shows, one on the farthest does not.
+    geoms = posed_hand_geoms(shadow, grasp_joint_values(shadow, grasps, i), grasps.T_object_palm[i])
+    bodies = finger_bodies(shadow, grasps.finger)
+    view = grasp_views(obj, geoms, [g.body in bodies for g in geoms], 1, width / (height - band))[0]
+    depth = (obj.mesh.vertices - view.position) @ -view.R[:, 2]
+    for k, visible in ((int(np.argmin(depth)), True), (int(np.argmax(depth)), False)):
+        v, n = obj.mesh.vertices[k], obj.mesh.vertex_normals[k]
+        mark = GraspContact("palm", None, "palm", v, -n, 0.0, 0)
+        img = load_rgb(render_grasp(obj, shadow, grasps, tmp_path / f"v{k}.png", contacts=[mark], **kwargs))
+        assert (magenta_pixels(img[band:]) > 5) == visible, f"vertex {k}: visible {visible}"
 
 
 def test_grasp_caption_reports_metrics_and_verdicts(

@@ -16,13 +16,13 @@ from rerun.chunk import RrdReader
 from synthetic import synthetic_results
 
 from pipeline.config import compose
+from pipeline.contact_report import grasp_joint_values
 from pipeline.figures import (
     BLUE_HIGH,
     BLUE_LOW,
     color_scale,
     finger_bodies,
     grasp_caption,
-    grasp_joint_values,
     hand_joint_values,
     heatmap_face_groups,
     posed_hand_geoms,
