@@ -212,12 +212,14 @@ class ContactReport:
         shown: row of the shown grasp. contacts: its contacts.
         attempts: (attempt, row, contacts) of each attempt's result (its rank-0 grasp).
         friction: the Coulomb coefficient of the plan's metrics.
+        contact_distance: the plan's contact distance, metres.
     """
 
     shown: int
     contacts: list[GraspContact]
     attempts: list[tuple[int, int, list[GraspContact]]]
     friction: float
+    contact_distance: float
 
     def markdown(self, grasps: Grasps) -> list[str]:
         """The summary's contact section: the shown grasp's contacts, then one line per attempt."""
@@ -257,4 +259,5 @@ def contact_report(
         for a in np.unique(grasps.attempt)
     ]
     attempts = [(a, row, grasp_contacts(hand, samples, grasps, row, contact_distance)) for a, row in rows]
-    return ContactReport(shown, grasp_contacts(hand, samples, grasps, shown, contact_distance), attempts, friction)
+    contacts = grasp_contacts(hand, samples, grasps, shown, contact_distance)
+    return ContactReport(shown, contacts, attempts, friction, contact_distance)

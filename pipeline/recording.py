@@ -29,7 +29,9 @@ With the plan stage's :class:`~stages.artifacts.Grasps` (``grasps=``):
   grasps and the rest by energy, at most :data:`MAX_GRASPS`): ``grasp/palm``, the palm body's pose;
   under it ``grasp/palm/hand/...`` and ``grasp/palm/finger/...`` (the functional finger, orange),
   the hand's collision geoms at the grasp's joints; ``grasp/info``, the grasp's caption
-  (:func:`pipeline.figures.grasp_caption`).
+  (:func:`pipeline.figures.grasp_caption`); with ``contact_distance``, ``grasp/contacts``, the grasp's
+  contacts (:func:`pipeline.contact_report.grasp_contacts`) as magenta arrows pushing onto the surface
+  (tips on the contact points, object frame), labelled by link.
 * ``summary/plan``: the plan stage's summary.
 """
 
@@ -43,10 +45,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipeline.contact_report import grasp_joint_values
+from pipeline.contact_report import grasp_contacts, grasp_joint_values
 from pipeline.figures import (
     BLUE_HIGH,
     BLUE_LOW,
+    CONTACT_RGBA,
     FUNCTIONAL_FINGER_RGBA,
     MARK_RGBA,
     RED_HIGH,
@@ -229,6 +232,7 @@ def record_heatmap(
     hand: HandModel,
     *,
     grasps: Grasps | None = None,
+    contact_distance: float | None = None,
     max_placements: int = MAX_PLACEMENTS,
     max_grasps: int = MAX_GRASPS,
     application_id: str = "funcgrasp",
@@ -254,6 +258,8 @@ def record_heatmap(
         heatmap: cluster result over the same N points.
         hand: the hand of ``reach``.
         grasps: the plan stage's result (optional).
+        contact_distance: with ``grasps``, each grasp's contacts are logged too (the plan's contact
+            distance, metres; None: no contacts).
         max_placements: most placements on the timeline.
         max_grasps: most grasps on the ``grasp`` timeline.
         application_id: rerun application id.
@@ -293,7 +299,7 @@ def record_heatmap(
         surface = heatmap_surface(obj.mesh, samples, heatmap)
         _log_all(rec, obj, surface, samples, reach, heatmap, hand, max_placements)
         if grasps is not None:
-            _log_plan(rec, obj, surface, hand, grasps, max_grasps)
+            _log_plan(rec, obj, surface, hand, grasps, max_grasps, samples, contact_distance)
         rec.flush()
     finally:
         rec.disconnect()
@@ -351,8 +357,11 @@ def _log_plan(
     hand: HandModel,
     grasps: Grasps,
     max_grasps: int,
+    samples: ApproachSamples,
+    contact_distance: float | None,
 ) -> None:
-    """Annealing traces, the combined heatmap mesh and the best grasps (see the module docstring)."""
+    """Annealing traces, the combined heatmap mesh and the best grasps, with their contacts when
+    ``contact_distance`` is given (see the module docstring)."""
     # The object as in the PNG figures: the face colours of heatmap_face_groups, on split faces.
     faces = surface.faces
     vertices = np.asarray(surface.vertices, dtype=np.float32)[faces.ravel()]
@@ -395,6 +404,14 @@ def _log_plan(
         _log_geoms(rec, "grasp/palm/hand", [g for g in geoms if g.body not in bodies])
         _log_geoms(rec, "grasp/palm/finger", [g for g in geoms if g.body in bodies], FUNCTIONAL_FINGER_RGBA)
         rec.log("grasp/info", rr.TextLog("; ".join(grasp_caption(obj, hand, grasps, int(i)))))
+        if contact_distance is not None:
+            contacts = grasp_contacts(hand, samples, grasps, int(i), contact_distance)
+            push = np.array([c.push for c in contacts]).reshape(-1, 3)
+            tips = np.array([c.point for c in contacts]).reshape(-1, 3)
+            rec.log("grasp/contacts", rr.Arrows3D(
+                origins=tips - 0.1 * diag * push, vectors=0.1 * diag * push, colors=[CONTACT_RGBA[:3]],
+                labels=[c.link for c in contacts],
+            ))
 
 
 def log_function_marks(rec: rr.RecordingStream, obj: ObjectModel, root: str, diag: float) -> None:

@@ -324,7 +324,7 @@ def write_views(
         try:
             path = record_heatmap(
                 run_dir / f"{stem}.rrd", obj, artifacts["sample"], artifacts["reach"], artifacts["cluster"], hand,
-                grasps=grasps,
+                grasps=grasps, contact_distance=None if contacts is None else contacts.contact_distance,
             )
             lines.append(f"recording {path} (open with: rerun {path})")
         except Exception as exc:  # the results are already stored

@@ -11,12 +11,13 @@ import mujoco
 import numpy as np
 import pyarrow as pa
 import pytest
+import trimesh
 from grasp_standins import standin_grasps
 from rerun.chunk import RrdReader
 from synthetic import synthetic_results
 
 from pipeline.config import compose
-from pipeline.contact_report import grasp_joint_values
+from pipeline.contact_report import grasp_contacts, grasp_joint_values
 from pipeline.figures import (
     BLUE_HIGH,
     BLUE_LOW,
@@ -257,6 +258,38 @@ def test_recording_holds_annealing_traces_and_best_grasps(case: Case, tmp_path: 
     for group in heatmap_face_groups(surface.faces, surface.score, surface.refined):
         want = np.round(255 * np.asarray(group.rgba[:3])).astype(np.int64)
         assert np.all(colors[group.faces, :3] == want)
+
+
+def test_recording_holds_each_grasps_contacts(case: Case, tmp_path: Path) -> None:
+    """With the contact distance, each grasp on the timeline carries its contacts: arrows whose tips lie on
+    the object's exact surface, pushing into it, labelled by the link that touches."""
+    obj, samples, hand, reach, heatmap = case
+    grasps = standin_grasps(obj, hand, reach, attempts=2, chains=5, seed=4)
+    tables = read(record_heatmap(tmp_path / "c.rrd", obj, samples, reach, heatmap, hand, grasps=grasps,
+                                 contact_distance=0.002))
+    arrows = tables["/grasp/contacts"]
+    order = grasp_order(grasps)
+    mesh = trimesh.Trimesh(obj.mesh.vertices, obj.mesh.faces)
+    logged = 0
+    for k, i in enumerate(order):
+        want = grasp_contacts(hand, samples, grasps, int(i), 0.002)
+        origins = np.array(row_at(arrows, "Arrows3D:origins", k, GRASP_TIMELINE) or []).reshape(-1, 3)
+        vectors = np.array(row_at(arrows, "Arrows3D:vectors", k, GRASP_TIMELINE) or []).reshape(-1, 3)
+        assert len(origins) == len(want)
+        if not len(want):
+            continue
+        assert row_at(arrows, "Arrows3D:labels", k, GRASP_TIMELINE) == [c.link for c in want]
+        tips = origins + vectors
+        _, dist, _ = trimesh.proximity.closest_point(mesh, tips)
+        assert np.median(dist) < 1.25e-3  # the scan's SDF grid here is 1 cm: points within about its spacing
+        assert dist.max() < 2e-2
+        # Each arrow points into the object: a step back along it leaves the surface outward.
+        assert (~mesh.contains(tips - 0.5 * vectors)).mean() > 0.9
+        logged += len(want)
+    assert logged > 0
+    # Without the contact distance, no contacts.
+    assert "/grasp/contacts" not in read(record_heatmap(tmp_path / "n.rrd", obj, samples, reach, heatmap, hand,
+                                                        grasps=grasps))
 
 
 def test_grasp_order_and_limit(case: Case, tmp_path: Path) -> None:
