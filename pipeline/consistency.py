@@ -47,6 +47,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from pipeline.config import PROJECT_ROOT, available_options, compose
+from pipeline.contact_report import VERDICTS, verdict
 from pipeline.runner import run_pipeline
 from stages.artifacts import Grasps, SimResults
 from stages.errors import UserInputError
@@ -161,6 +162,8 @@ class Pair:
     cfg: dict[str, Any] | None = None
     best: BestGrasps | None = None
     sim: SimResults | None = None
+    #: Each attempt's result by :func:`pipeline.contact_report.verdict`, in attempt order (None: not feasible).
+    verdicts: list[str] | None = None
     obj: ObjectModel | None = field(default=None, repr=False)
     hand: HandModel | None = field(default=None, repr=False)
 
@@ -193,7 +196,32 @@ def plan(obj: str, hand: str, attempts: int, overrides: Sequence[str]) -> Pair:
         obj, hand, grasps.attempts, int(grasps.attempt_success.sum()), int(grasps.functional_ok[first].sum()),
         int(grasps.force_closure[first].sum()), int((grasps.epsilon[first] > 0).sum()), seconds, status, note,
     )
-    return Pair(row, cfg, BestGrasps.of(grasps))
+    report = result.contacts
+    verdicts = None if report is None else [verdict(grasps, i, c, report.friction) for _, i, c in report.attempts]
+    return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts)
+
+
+def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str]) -> list[str]:
+    """``failures.md``: each attempt's result by :func:`pipeline.contact_report.verdict`, per pair and per hand."""
+    lines = [
+        "# Why attempts are not functional grasps", "",
+        f"`{_command(attempts, overrides)}`: each attempt's result (rank 0) by the first functional-grasp check it "
+        "fails (pad on the part, holding force closure, penetration). For a closure miss: whether the holding "
+        "contacts (palm and other fingers, `pipeline/contact_report.py`) are one-sided (their friction cones on one "
+        "side of a plane: provably no closure) and whether the palm touches.", "",
+        "| object | hand | " + " | ".join(f"attempt {a}" for a in range(attempts)) + " |",
+        "|---|---|" + "---|" * attempts,
+    ]
+    totals: dict[str, dict[str, int]] = {}
+    for pair in pairs:
+        if pair.verdicts is None:
+            continue
+        for v in pair.verdicts:
+            totals.setdefault(pair.row.hand, dict.fromkeys(VERDICTS, 0))[v] += 1
+        lines.append(f"| {pair.row.obj} | {pair.row.hand} | " + " | ".join(pair.verdicts) + " |")
+    lines += ["", "| hand | " + " | ".join(VERDICTS) + " |", "|---|" + "---|" * len(VERDICTS)]
+    lines += [f"| {hand} | " + " | ".join(str(n) for n in counts.values()) + " |" for hand, counts in totals.items()]
+    return lines
 
 
 def short_reason(note: str) -> str:
@@ -541,7 +569,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     (args.out / "consistency.md").write_text(text)
     write_csv(rows, args.out / "consistency.csv")
     print(text)
-    written = [args.out / "consistency.md", args.out / "consistency.csv"]
+    (args.out / "failures.md").write_text("\n".join(failure_lines(pairs, args.attempts, args.overrides)) + "\n")
+    written = [args.out / "consistency.md", args.out / "consistency.csv", args.out / "failures.md"]
     if simulate:
         from stages.simulate import table_ii_csv
 

@@ -261,3 +261,22 @@ def contact_report(
     attempts = [(a, row, grasp_contacts(hand, samples, grasps, row, contact_distance)) for a, row in rows]
     contacts = grasp_contacts(hand, samples, grasps, shown, contact_distance)
     return ContactReport(shown, contacts, attempts, friction, contact_distance)
+
+
+#: Why an attempt's result is or is not a functional grasp (:func:`verdict`), in table order.
+VERDICTS = ("functional grasp", "pad off the part", "penetration", "holding one-sided, palm off",
+            "holding one-sided, palm on", "holding closure missing, palm off", "holding closure missing, palm on")
+
+
+def verdict(grasps: Grasps, row: int, contacts: Sequence[GraspContact], friction: float) -> str:
+    """One of :data:`VERDICTS` for grasp ``row`` with its ``contacts``: the first of the functional-grasp checks it
+    fails, in the order pad on the part, holding force closure, penetration; for a closure miss, whether the
+    holding contacts are one-sided (:func:`one_sided`) and whether the palm touches."""
+    if grasps.success[row]:
+        return VERDICTS[0]
+    if not grasps.functional_ok[row]:
+        return VERDICTS[1]
+    if grasps.force_closure[row]:  # the pad on the part and closure, yet no functional grasp: penetration
+        return VERDICTS[2]
+    palm = "palm on" if any(c.role == "palm" for c in contacts) else "palm off"
+    return f"holding {'one-sided' if one_sided(contacts, friction) else 'closure missing'}, {palm}"

@@ -24,6 +24,7 @@ from test_simulate import HANDS, build_power_grasp, cylinder
 from pipeline import consistency
 from pipeline.config import compose
 from pipeline.consistency import BestGrasps, Pair, Row, main, markdown, pair_args, simulate_pair, table_ii_lines
+from pipeline.contact_report import VERDICTS
 from pipeline.rollout_views import grasp_to_show
 from pipeline.runner import run_pipeline
 from pipeline.stage_graph import decomposition_cache
@@ -83,6 +84,19 @@ def direct(tiny: TinyRun) -> tuple[Grasps, np.ndarray, SimResults]:
 
 def result_models(cfg: dict[str, Any]) -> tuple[ObjectModel, HandModel]:
     return load_object(cfg["object"]), HandModel.load(cfg["hand"]["metadata"])
+
+
+def test_failures_table_names_each_attempts_first_failed_check(tiny: TinyRun) -> None:
+    text = (tiny.folder / "out" / "failures.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| spray_small | shadow |"))
+    verdicts = [cell.strip() for cell in row.strip("|").split("|")[2:]]
+    assert len(verdicts) == 2 and set(verdicts) <= set(VERDICTS)
+    table = _csv(tiny.folder / "out" / "consistency.csv")[0]
+    # The verdicts agree with Table I's own counts: functional grasps, and the pad off the part.
+    assert verdicts.count("functional grasp") == int(table["successes"])
+    assert verdicts.count("pad off the part") == 2 - int(table["functional_pad"])
+    totals = next(line for line in text.splitlines() if line.startswith("| shadow |"))
+    assert [int(x) for x in totals.strip("|").split("|")[1:]] == [verdicts.count(v) for v in VERDICTS]
 
 
 def test_the_passes_simulation_column_counts_the_functional_grasps_that_pass(

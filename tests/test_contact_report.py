@@ -8,6 +8,7 @@ not the SDF grid the report reads.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -16,17 +17,20 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import run
+from conftest import random_artifact, run
 
 from pipeline.config import compose
 from pipeline.contact_report import (
+    VERDICTS,
     GraspContact,
     contact_summary,
     grasp_contacts,
     holding_cone,
     one_sided,
+    verdict,
 )
 from pipeline.runner import RunResult
+from stages.artifacts import Grasps
 from stages.grasp_quality import epsilon_volume
 from stages.hand_model import HandModel
 from stages.object_model import load_object
@@ -85,6 +89,24 @@ def test_one_sided_contacts_have_no_force_closure() -> None:
     assert all(eps == 0.0 for sided, eps in verdicts if sided)
     # Both kinds occur, so the check above is not empty and the metric does see closure here.
     assert sum(s for s, _ in verdicts) >= 10 and any(eps > 0 for s, eps in verdicts if not s)
+
+
+def test_verdict_names_the_first_failed_check() -> None:
+    g = 5
+    grasps = dataclasses.replace(
+        random_artifact(Grasps, rows=g),
+        success=np.array([True, False, False, False, False]),
+        functional_ok=np.array([True, False, True, True, True]),
+        force_closure=np.array([True, True, True, False, False]),
+    )
+    one_way = [contact(v) for v in cone_of(30.0, 4, np.array([0.0, 0.0, 1.0]))]
+    pinch = [contact(np.array([0, 0, 1.0]), role="palm"), contact(np.array([0, 0.1, -1.0]))]
+    assert verdict(grasps, 0, one_way, 0.7) == "functional grasp"
+    assert verdict(grasps, 1, one_way, 0.7) == "pad off the part"
+    assert verdict(grasps, 2, one_way, 0.7) == "penetration"  # pad on the part, closure, still not functional
+    assert verdict(grasps, 3, one_way, 0.7) == "holding one-sided, palm off"
+    assert verdict(grasps, 4, pinch, 0.7) == "holding closure missing, palm on"
+    assert {verdict(grasps, i, c, 0.7) for i, c in ((3, one_way), (4, pinch))} <= set(VERDICTS)
 
 
 @pytest.fixture(scope="module")
