@@ -109,6 +109,19 @@ def grasp_contacts(
     return sorted(out, key=lambda c: (-1 if c.finger is None else order[c.finger], c.link, c.gap))
 
 
+def palm_offset(hand: HandModel, samples: ApproachSamples, grasps: Grasps, index: int) -> tuple[float, np.ndarray]:
+    """The palm of grasp row ``index``: its collision spheres' smallest gap to the surface (metres, negative:
+    penetrating) and its approach axis (3,) in the object frame (the direction a palm contact pushes)."""
+    dt, dev = hand.dtype, hand.device
+    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, device=dev, dtype=dt)
+    q = torch.as_tensor(grasp_joint_values(hand, grasps, index), dtype=dt, device=dev).unsqueeze(0)
+    T = np.asarray(grasps.T_object_palm[index], dtype=np.float64)
+    centers = hand.spheres(q, torch.as_tensor(T, dtype=dt, device=dev).unsqueeze(0))[0]
+    gap = sdf(centers)[0] - hand.sphere_radius
+    palm = hand.sphere_body == hand.palm_body
+    return float(gap[palm].min()), T[:3, :3] @ hand.palm_approach.cpu().numpy()
+
+
 def holding_cone(contacts: Sequence[GraspContact]) -> tuple[np.ndarray, float] | None:
     """The narrowest cone around the holding contacts' (palm included) push directions: its axis (3,)
     and half-angle, degrees; None without holding contacts or when no cone narrower than 90 degrees holds them.
@@ -162,11 +175,24 @@ def _direction(v: np.ndarray) -> str:
     return "[" + ", ".join(f"{x:+.2f}" for x in v) + "]"
 
 
-def contact_summary(contacts: Sequence[GraspContact], friction: float) -> str:
-    """One line: whether the palm touches, the finger links that touch, and how the holding contacts push."""
+def contact_summary(
+    contacts: Sequence[GraspContact], friction: float, palm: tuple[float, np.ndarray] | None = None
+) -> str:
+    """One line: whether the palm touches, the finger links that touch, and how the holding contacts push.
+
+    With ``palm`` (:func:`palm_offset`), a palm that does not touch is said how far off it is and whether it faces
+    against the holding pushes (its contact would oppose them), along them or across them.
+    """
     links = {role: len({c.link for c in contacts if c.role == role}) for role in ROLES}
-    palm = "palm touches" if links["palm"] else "palm does not touch"
     cone = holding_cone(contacts)
+    palm_text = "palm touches" if links["palm"] else "palm does not touch"
+    if not links["palm"] and palm is not None:
+        palm_text += f" ({_mm(palm[0])} mm off"
+        if cone is not None:
+            cos = float(palm[1] @ cone[0])
+            palm_text += "; facing " + ("against the holding pushes" if cos < -0.5 else
+                                        "along the holding pushes" if cos > 0.5 else "across the holding pushes")
+        palm_text += ")"
     if cone is None:
         pushes = "no holding contacts" if links["palm"] + links["holding"] == 0 else (
             "holding pushes span more than a half-space")
@@ -175,7 +201,7 @@ def contact_summary(contacts: Sequence[GraspContact], friction: float) -> str:
         if one_sided(contacts, friction):
             pushes += f" (one-sided at friction {friction:g}: no holding force closure possible)"
     return (
-        f"{palm}; {links['holding']} holding and {links['functional']} functional finger links touch "
+        f"{palm_text}; {links['holding']} holding and {links['functional']} functional finger links touch "
         f"({len(contacts)} contact points); {pushes}"
     )
 
@@ -213,6 +239,7 @@ class ContactReport:
         attempts: (attempt, row, contacts) of each attempt's result (its rank-0 grasp).
         friction: the Coulomb coefficient of the plan's metrics.
         contact_distance: the plan's contact distance, metres.
+        palms: row -> :func:`palm_offset` of the shown grasp and each attempt's result.
     """
 
     shown: int
@@ -220,12 +247,17 @@ class ContactReport:
     attempts: list[tuple[int, int, list[GraspContact]]]
     friction: float
     contact_distance: float
+    palms: dict[int, tuple[float, np.ndarray]]
+
+    def summary(self, row: int, contacts: Sequence[GraspContact]) -> str:
+        """:func:`contact_summary` of grasp ``row`` (the shown grasp or an attempt's result) with its palm."""
+        return contact_summary(contacts, self.friction, self.palms.get(row))
 
     def markdown(self, grasps: Grasps) -> list[str]:
         """The summary's contact section: the shown grasp's contacts, then one line per attempt."""
         lines = [
             "", f"## Contacts of grasp {self.shown} (the shown grasp)", "",
-            contact_summary(self.contacts, self.friction) + f"; holding epsilon "
+            self.summary(self.shown, self.contacts) + f"; holding epsilon "
             f"{format_epsilon(float(grasps.epsilon_holding[self.shown]))}.", "",
             *contact_table(self.contacts),
             "", "## Each attempt's result", "",
@@ -235,7 +267,7 @@ class ContactReport:
         for attempt, row, contacts in self.attempts:
             lines.append(
                 f"| {attempt} | {row} | {_yes(grasps.success[row])} | {_yes(grasps.functional_ok[row])} | "
-                f"{format_epsilon(float(grasps.epsilon_holding[row]))} | {contact_summary(contacts, self.friction)} |"
+                f"{format_epsilon(float(grasps.epsilon_holding[row]))} | {self.summary(row, contacts)} |"
             )
         return lines
 
@@ -260,7 +292,8 @@ def contact_report(
     ]
     attempts = [(a, row, grasp_contacts(hand, samples, grasps, row, contact_distance)) for a, row in rows]
     contacts = grasp_contacts(hand, samples, grasps, shown, contact_distance)
-    return ContactReport(shown, contacts, attempts, friction, contact_distance)
+    palms = {row: palm_offset(hand, samples, grasps, row) for row in {shown, *(row for _, row in rows)}}
+    return ContactReport(shown, contacts, attempts, friction, contact_distance, palms)
 
 
 #: Why an attempt's result is or is not a functional grasp (:func:`verdict`), in table order.

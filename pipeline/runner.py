@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from pipeline.cache_keys import cache_key
 from pipeline.config import PROJECT_ROOT, available_options
-from pipeline.contact_report import ContactReport, contact_report, contact_summary
+from pipeline.contact_report import ContactReport, contact_report
 from pipeline.stage_graph import ORDER, STAGES, StageContext
 from pipeline.store import ArtifactStore
 from stages.errors import ConfigError
@@ -382,7 +382,7 @@ def summary_lines(result: RunResult, obj: ObjectModel, hand: HandModel | None) -
     )
     if result.contacts is not None:
         c = result.contacts
-        lines.append(f"contacts of grasp {c.shown}: {contact_summary(c.contacts, c.friction)}")
+        lines.append(f"contacts of grasp {c.shown}: {c.summary(c.shown, c.contacts)}")
     if result.run_dir is not None:
         lines.append(f"run folder {result.run_dir}")
     return lines

@@ -27,6 +27,7 @@ from pipeline.contact_report import (
     grasp_contacts,
     holding_cone,
     one_sided,
+    palm_offset,
     verdict,
 )
 from pipeline.runner import RunResult
@@ -68,6 +69,10 @@ def test_holding_cone_is_the_narrowest_cone_of_the_pushes() -> None:
     assert holding_cone([contact(np.array([0, 0, 1.0]), role="functional")]) is None
     line = contact_summary(contacts, 0.7)
     assert "palm does not touch" in line and "within 30 deg" in line and "one-sided at friction 0.7" in line
+    # A palm off the object is said how far off and which way it faces the holding pushes.
+    against = contact_summary(contacts, 0.7, (0.0251, -axis / np.linalg.norm(axis)))
+    assert against.startswith("palm does not touch (25.1 mm off; facing against the holding pushes)")
+    assert "facing along" in contact_summary(contacts, 0.7, (0.01, axis / np.linalg.norm(axis)))
 
 
 def test_one_sided_contacts_have_no_force_closure() -> None:
@@ -155,6 +160,23 @@ def test_contacts_of_a_planned_grasp_match_the_exact_mesh(planned: tuple[RunResu
     assert checked >= 5 and np.mean(np.array(errors) < 1.25e-3) >= 0.9
 
 
+def test_palm_offset_matches_the_exact_mesh(planned: tuple[RunResult, list[str], Path]) -> None:
+    result, _, _ = planned
+    grasps, samples = result.artifacts["plan"], result.artifacts["sample"]
+    obj = load_object(compose(["+object=remote_slim"])["object"])
+    hand = HandModel.load(compose(["+hand=shadow"])["hand"]["metadata"])
+    mesh = trimesh.Trimesh(obj.mesh.vertices, obj.mesh.faces)
+    palm = (hand.sphere_body == hand.palm_body).numpy()
+    for row in range(len(grasps.energy)):
+        gap, approach = palm_offset(hand, samples, grasps, row)
+        T = grasps.T_object_palm[row]
+        centers = hand.spheres(torch.as_tensor(grasps.joints[row])[None], torch.as_tensor(T)[None])[0].numpy()[palm]
+        _, dist, _ = trimesh.proximity.closest_point(mesh, centers)
+        if (~mesh.contains(centers)).all():
+            assert abs(gap - float((dist - hand.sphere_radius.numpy()[palm]).min())) < 1e-3
+        assert np.allclose(approach, T[:3, :3] @ hand.palm_approach.numpy())
+
+
 def test_the_run_summary_lists_the_contacts(planned: tuple[RunResult, list[str], Path]) -> None:
     result, lines, run_dir = planned
     grasps = result.artifacts["plan"]
@@ -162,7 +184,7 @@ def test_the_run_summary_lists_the_contacts(planned: tuple[RunResult, list[str],
     assert report is not None and report.shown == grasps.best_index()
     assert [a for a, _, _ in report.attempts] == list(range(grasps.attempts))
     printed = next(line for line in lines if line.startswith("contacts of grasp"))
-    assert printed == f"contacts of grasp {report.shown}: {contact_summary(report.contacts, report.friction)}"
+    assert printed == f"contacts of grasp {report.shown}: {report.summary(report.shown, report.contacts)}"
     md = (run_dir / "summary.md").read_text()
     assert f"## Contacts of grasp {report.shown} (the shown grasp)" in md and "## Each attempt's result" in md
     for link in {c.link for c in report.contacts}:
