@@ -4,8 +4,8 @@
 
 - a sweep folder (``--sweep``): every job's ``summary.json`` (pipeline/runner.py), with the machine it
   ran on and its load;
-- the consistency command's output folder (``--consistency``): ``consistency.md`` and ``table_ii.md``
-  (pipeline/consistency.py);
+- the consistency command's output folder (``--consistency``): ``consistency.md``, ``table_ii.md`` and
+  ``failures.md`` where present (pipeline/consistency.py);
 - benchmark outputs (``--bench``): text files whose first line is the command that printed them,
   ``$ python benchmarks/...``, the rest its output;
 
@@ -124,7 +124,8 @@ def results_markdown(sweep: Path | None, consistency: Path | None, benches: Sequ
             run_table(records),
         ]
     if consistency is not None:
-        found = [consistency / n for n in ("consistency.md", "table_ii.md") if (consistency / n).exists()]
+        names = ("consistency.md", "failures.md", "table_ii.md")
+        found = [consistency / n for n in names if (consistency / n).exists()]
         if not found:
             raise UserInputError(f"--consistency {consistency}: no consistency.md or table_ii.md in it")
         for path in found:

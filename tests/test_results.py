@@ -94,6 +94,17 @@ def test_bad_input_is_one_line(argv: list[str], words: str, capsys: pytest.Captu
     assert err.startswith("error: ") and err.count("\n") == 1 and words in err
 
 
+def test_consistency_reports_go_in_with_their_sources(tmp_path: Path) -> None:
+    folder = tmp_path / "consistency"
+    folder.mkdir()
+    (folder / "consistency.md").write_text("# Planner consistency\n\n| a |\n|---|\n| 1 |\n")
+    md = results_markdown(None, folder, [])
+    assert f"From `{folder / 'consistency.md'}`" in md and "failures.md" not in md
+    (folder / "failures.md").write_text("# Why attempts are not functional grasps\n\n| b |\n|---|\n| 2 |\n")
+    md = results_markdown(None, folder, [])
+    assert md.index("consistency.md") < md.index("failures.md") and "### Why attempts are not functional grasps" in md
+
+
 def test_bench_without_its_command_and_readme_without_markers_are_refused(tmp_path: Path) -> None:
     bench = tmp_path / "b.txt"
     bench.write_text("median 1.5 s\n")
