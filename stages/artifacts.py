@@ -185,8 +185,8 @@ class Heatmap:
         k = len(self.cluster_sizes)
         how = "" if self.clustered else " (too few reachable points for HDBSCAN: all taken as one cluster)"
         return (
-            f"{k} clusters{how} over {int((self.labels >= 0).sum())} clustered points; selected cluster "
-            f"{self.selected}: {int(self.region.sum())} points, mean score "
+            f"{k} cluster{'' if k == 1 else 's'}{how} over {int((self.labels >= 0).sum())} clustered points; "
+            f"selected cluster {self.selected}: {int(self.region.sum())} points, mean score "
             f"{self.cluster_mean_scores[self.selected]:.2f}"
         )
 

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
+import dataclasses
 
+import numpy as np
+from conftest import random_artifact
+
+from stages.artifacts import Heatmap
 from stages.cluster import ClusterParams, cluster_features, cluster_points, select_cluster
 
 
@@ -70,3 +74,14 @@ def test_normals_split_two_faces_that_meet_at_an_edge() -> None:
         face_labels = [set(labels[:100].tolist()) - {-1}, set(labels[100:].tolist()) - {-1}]
         assert all(len(f) == 1 for f in face_labels) and face_labels[0] != face_labels[1]
         assert (labels >= 0).mean() >= 0.9
+
+
+def test_summary_counts_clusters_in_words() -> None:
+    base = random_artifact(Heatmap, rows=6)
+    one = dataclasses.replace(base, cluster_sizes=np.array([6]), cluster_mean_scores=np.array([0.5]), selected=0,
+                              labels=np.zeros(6, dtype=np.int64), region=np.ones(6, dtype=bool), clustered=False)
+    assert one.summary().startswith("1 cluster (too few reachable points for HDBSCAN: all taken as one cluster) over 6")
+    two = dataclasses.replace(one, cluster_sizes=np.array([4, 2]), cluster_mean_scores=np.array([0.5, 0.7]),
+                              selected=1, labels=np.array([0, 0, 0, 0, 1, 1]), region=np.arange(6) >= 4,
+                              clustered=True)
+    assert two.summary() == "2 clusters over 6 clustered points; selected cluster 1: 2 points, mean score 0.70"
