@@ -110,7 +110,7 @@ def test_contacts_table_rebuilds_from_the_exported_hand_and_mesh(filled, tmp_pat
         assert error.max() < 5e-3
         outside = ~mesh.contains(centers) & (dist > 1e-3)
         assert np.abs(gaps - (dist - radius))[outside].max(initial=0.0) < 0.5e-3
-        bodies = [hand.tree.body_names[int(b)] for b in hand.sphere_body[mine["sphere"].to_numpy()]]
+        bodies = [hand.tree.body_names[int(hand.sphere_body[int(s)])] for s in mine["sphere"]]
         assert bodies == mine["link"].tolist()
         assert ((mine["role"] == "palm") == (mine["link"] == hand.tree.body_names[hand.palm_body])).all()
     assert len(contacts) >= 5 and set(contacts["role"]) <= {"palm", "holding", "functional"}
