@@ -201,12 +201,12 @@ def plan(obj: str, hand: str, attempts: int, overrides: Sequence[str]) -> Pair:
     return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts)
 
 
-def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str]) -> list[str]:
+def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str], simulate: bool = True) -> list[str]:
     """``failures.md``: each attempt's result by :func:`pipeline.contact_report.verdict`, per pair and per hand."""
     lines = [
         "# Why attempts are not functional grasps", "",
-        f"`{_command(attempts, overrides)}`: each attempt's result (rank 0) by the first functional-grasp check it "
-        "fails (pad on the part, holding force closure, penetration). For a closure miss: whether the holding "
+        f"`{_command(attempts, overrides, simulate)}`: each attempt's result (rank 0) by the first functional-grasp "
+        "check it fails (pad on the part, holding force closure, penetration). For a closure miss: whether the holding "
         "contacts (palm and other fingers, `pipeline/contact_report.py`) are one-sided (their friction cones on one "
         "side of a plane: provably no closure) and whether the palm touches.", "",
         "| object | hand | " + " | ".join(f"attempt {a}" for a in range(attempts)) + " |",
@@ -569,7 +569,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     (args.out / "consistency.md").write_text(text)
     write_csv(rows, args.out / "consistency.csv")
     print(text)
-    (args.out / "failures.md").write_text("\n".join(failure_lines(pairs, args.attempts, args.overrides)) + "\n")
+    failures = failure_lines(pairs, args.attempts, args.overrides, simulate)
+    (args.out / "failures.md").write_text("\n".join(failures) + "\n")
     written = [args.out / "consistency.md", args.out / "consistency.csv", args.out / "failures.md"]
     if simulate:
         from stages.simulate import table_ii_csv

@@ -68,6 +68,44 @@ def grasp_joint_values(hand: HandModel, grasps: Grasps, index: int) -> np.ndarra
     return np.array([row[grasps.joint_names.index(name)] for name in hand.joint_names])
 
 
+def _check_row(hand: HandModel, grasps: Grasps, index: int) -> None:
+    if grasps.hand_name != hand.name:
+        raise ValueError(f"grasps are of hand {grasps.hand_name!r}, not {hand.name!r}")
+    n = len(np.asarray(grasps.energy))
+    if not 0 <= index < n:
+        raise ValueError(f"grasp index {index}: expected 0..{n - 1}")
+
+
+def _sdf(hand: HandModel, samples: ApproachSamples) -> SDFGrid:
+    return SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, device=hand.device, dtype=hand.dtype)
+
+
+def _grasp_state(
+    hand: HandModel, sdf: SDFGrid, grasps: Grasps, index: int, contact_distance: float
+) -> tuple[list[GraspContact], tuple[float, np.ndarray]]:
+    """The contacts of grasp row ``index`` and its palm offset (:func:`palm_offset`), from one sphere query."""
+    _check_row(hand, grasps, index)
+    dt, dev = hand.dtype, hand.device
+    q = torch.as_tensor(grasp_joint_values(hand, grasps, index), dtype=dt, device=dev).unsqueeze(0)
+    T = np.asarray(grasps.T_object_palm[index], dtype=np.float64)
+    found = sphere_contacts(hand, q, torch.as_tensor(T, dtype=dt, device=dev).unsqueeze(0), sdf, contact_distance)
+    finger_of_sphere = hand.sphere_fingers().cpu().numpy()
+    body = hand.sphere_body.cpu().numpy()
+    gap = (found.distance - hand.sphere_radius)[0].cpu().numpy()
+    points, push = found.points[0].cpu().numpy(), found.push[0].cpu().numpy()
+    out = []
+    for s in np.nonzero(found.touching[0].cpu().numpy())[0]:
+        f = int(finger_of_sphere[s])
+        finger = None if f < 0 else hand.finger_names[f]
+        role = "palm" if finger is None else "functional" if finger == grasps.finger else "holding"
+        out.append(GraspContact(hand.tree.body_names[int(body[s])], finger, role, points[s], push[s], float(gap[s]),
+                                int(s)))
+    order = {name: k for k, name in enumerate(hand.finger_names)}
+    out.sort(key=lambda c: (-1 if c.finger is None else order[c.finger], c.link, c.gap))
+    palm = (hand.sphere_body == hand.palm_body).cpu().numpy()
+    return out, (float(gap[palm].min()), T[:3, :3] @ hand.palm_approach.cpu().numpy())
+
+
 def grasp_contacts(
     hand: HandModel, samples: ApproachSamples, grasps: Grasps, index: int, contact_distance: float
 ) -> list[GraspContact]:
@@ -84,42 +122,17 @@ def grasp_contacts(
     Raises:
         ValueError: grasps of another hand, or an index out of range.
     """
-    if grasps.hand_name != hand.name:
-        raise ValueError(f"grasps are of hand {grasps.hand_name!r}, not {hand.name!r}")
-    n = len(np.asarray(grasps.energy))
-    if not 0 <= index < n:
-        raise ValueError(f"grasp index {index}: expected 0..{n - 1}")
-    dt, dev = hand.dtype, hand.device
-    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, device=dev, dtype=dt)
-    q = torch.as_tensor(grasp_joint_values(hand, grasps, index), dtype=dt, device=dev).unsqueeze(0)
-    T = torch.as_tensor(np.asarray(grasps.T_object_palm[index]), dtype=dt, device=dev).unsqueeze(0)
-    found = sphere_contacts(hand, q, T, sdf, contact_distance)
-    finger_of_sphere = hand.sphere_fingers().cpu().numpy()
-    body = hand.sphere_body.cpu().numpy()
-    gap = (found.distance - hand.sphere_radius)[0].cpu().numpy()
-    points, push = found.points[0].cpu().numpy(), found.push[0].cpu().numpy()
-    out = []
-    for s in np.nonzero(found.touching[0].cpu().numpy())[0]:
-        f = int(finger_of_sphere[s])
-        finger = None if f < 0 else hand.finger_names[f]
-        role = "palm" if finger is None else "functional" if finger == grasps.finger else "holding"
-        out.append(GraspContact(hand.tree.body_names[int(body[s])], finger, role, points[s], push[s], float(gap[s]),
-                                int(s)))
-    order = {name: k for k, name in enumerate(hand.finger_names)}
-    return sorted(out, key=lambda c: (-1 if c.finger is None else order[c.finger], c.link, c.gap))
+    return _grasp_state(hand, _sdf(hand, samples), grasps, index, contact_distance)[0]
 
 
 def palm_offset(hand: HandModel, samples: ApproachSamples, grasps: Grasps, index: int) -> tuple[float, np.ndarray]:
     """The palm of grasp row ``index``: its collision spheres' smallest gap to the surface (metres, negative:
-    penetrating) and its approach axis (3,) in the object frame (the direction a palm contact pushes)."""
-    dt, dev = hand.dtype, hand.device
-    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, device=dev, dtype=dt)
-    q = torch.as_tensor(grasp_joint_values(hand, grasps, index), dtype=dt, device=dev).unsqueeze(0)
-    T = np.asarray(grasps.T_object_palm[index], dtype=np.float64)
-    centers = hand.spheres(q, torch.as_tensor(T, dtype=dt, device=dev).unsqueeze(0))[0]
-    gap = sdf(centers)[0] - hand.sphere_radius
-    palm = hand.sphere_body == hand.palm_body
-    return float(gap[palm].min()), T[:3, :3] @ hand.palm_approach.cpu().numpy()
+    penetrating) and its approach axis (3,) in the object frame (the direction a palm contact pushes).
+
+    Raises:
+        ValueError: as :func:`grasp_contacts`.
+    """
+    return _grasp_state(hand, _sdf(hand, samples), grasps, index, 0.0)[1]
 
 
 def holding_cone(contacts: Sequence[GraspContact]) -> tuple[np.ndarray, float] | None:
@@ -276,8 +289,12 @@ class ContactReport:
         return {
             "shown_grasp": self.shown,
             "friction": self.friction,
+            "palm_gap_m": round(self.palms[self.shown][0], 6),
             "contacts": contact_records(self.contacts),
-            "attempts": [{"attempt": a, "grasp": row, "contacts": contact_records(c)} for a, row, c in self.attempts],
+            "attempts": [
+                {"attempt": a, "grasp": row, "palm_gap_m": round(self.palms[row][0], 6), "contacts": contact_records(c)}
+                for a, row, c in self.attempts
+            ],
         }
 
 
@@ -290,10 +307,12 @@ def contact_report(
         (int(a), int(np.nonzero((grasps.attempt == a) & (grasps.rank == 0))[0][0]))
         for a in np.unique(grasps.attempt)
     ]
-    attempts = [(a, row, grasp_contacts(hand, samples, grasps, row, contact_distance)) for a, row in rows]
-    contacts = grasp_contacts(hand, samples, grasps, shown, contact_distance)
-    palms = {row: palm_offset(hand, samples, grasps, row) for row in {shown, *(row for _, row in rows)}}
-    return ContactReport(shown, contacts, attempts, friction, contact_distance, palms)
+    sdf = _sdf(hand, samples)
+    states = {row: _grasp_state(hand, sdf, grasps, row, contact_distance) for row in {shown, *(r for _, r in rows)}}
+    return ContactReport(
+        shown, states[shown][0], [(a, row, states[row][0]) for a, row in rows], friction, contact_distance,
+        {row: palm for row, (_, palm) in states.items()},
+    )
 
 
 #: Why an attempt's result is or is not a functional grasp (:func:`verdict`), in table order.

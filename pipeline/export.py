@@ -376,7 +376,6 @@ def export_dataset(
     store: ArtifactStore, snapshot: str, out: Path
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Write the dataset of ``snapshot`` to ``out`` (atomically); returns the grasp, heatmap and contact tables."""
-
     if out.exists():
         raise UserInputError(f"--out {str(out)!r} exists: choose a new folder")
     plan_keys = store.keys("plan", snapshot=snapshot)
@@ -397,7 +396,8 @@ def export_dataset(
         inputs = provenance.get("inputs", {})
         rows += grasp_rows(key, grasps, sims.get(key), snapshot, inputs.get("cluster"))
         samples = store.read(ApproachSamples, inputs["sample"], snapshot=snapshot)
-        contact_distance = PlanParams.from_config(provenance["config"]["plan"]).contact_distance
+        # The plan's own contact distance (a result stored by older code may lack the key: the default then).
+        contact_distance = float(provenance["config"]["plan"].get("contact_distance", PlanParams().contact_distance))
         contacts += contact_rows(key, grasps, hands[grasps.hand_name], samples, contact_distance)
     table = pd.DataFrame(rows, columns=list(COLUMNS))
     contact_table = pd.DataFrame(contacts, columns=list(CONTACT_COLUMNS))
