@@ -103,7 +103,7 @@ def test_contacts_table_rebuilds_from_the_exported_hand_and_mesh(filled, tmp_pat
         closest, dist, _ = trimesh.proximity.closest_point(mesh, centers)
         radius = hand.sphere_radius.numpy()[mine["sphere"]]
         points, gaps = np.stack(mine["point"].to_numpy()), mine["gap_m"].to_numpy()
-        # Nearly all within half the 2.5 mm SDF grid spacing; at concave edges (the button's rim) the grid's
+        # Nearly all within half the 2.5 mm SDF grid spacing; at concave edges (among the remote's buttons) the grid's
         # blurred gradient moves the nearest point by up to about two spacings.
         error = np.linalg.norm(points - closest, axis=1)
         errors.append(error)
