@@ -32,6 +32,14 @@ from stages.hand_model import HandModel
 SMALL = ["sample.points=200", "sample.surface_samples=6000", "plan.steps=400", "plan.chains=16"]
 
 
+def export_cli(store: Path, out: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``python -m pipeline.export dataset`` as a user runs it, in a fresh process."""
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(store), "--out", str(out), *args],
+        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
+    )
+
+
 @pytest.fixture(scope="module")
 def filled(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Grasps, str]:
     root = tmp_path_factory.mktemp("export")
@@ -216,10 +224,7 @@ def test_missing_snapshot_or_tag_is_one_line_and_writes_nothing(filled, tmp_path
     store, _, _ = filled
     before = [s for s, _ in ArtifactStore(store).history()]
     out = tmp_path / "dataset"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(store), "--out", str(out), *args],
-        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
-    )
+    proc = export_cli(store, out, *args)
     assert proc.returncode == 2
     assert proc.stderr.startswith("error: ") and needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists() and not any(tmp_path.iterdir())
@@ -233,10 +238,7 @@ def test_heatmap_only_snapshot_exports_and_sample_only_is_refused(tmp_path: Path
     run_pipeline(compose(["+object=remote", "+hand=shadow", f"store.path={store}", "stages=[sample]", *SMALL]),
                  show_progress=False, log=lambda line: None)
     out = tmp_path / "dataset"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(store), "--out", str(out)],
-        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
-    )
+    proc = export_cli(store, out)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "holds no heatmaps or plan results" in proc.stderr and not out.exists()
 
@@ -259,9 +261,6 @@ def test_a_heatmap_of_an_overridden_object_is_refused(filled, tmp_path: Path) ->
     run_pipeline(compose(["+object=remote", "+hand=shadow", f"store.path={copy}", "stages=[cluster]",
                           "object.mesh.params.thickness=0.03", *SMALL]), show_progress=False, log=lambda line: None)
     out = tmp_path / "dataset"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.export", "dataset", "--store", str(copy), "--out", str(out)],
-        cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=120,
-    )
+    proc = export_cli(copy, out)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     assert "made from another spec than conf/object/remote.yaml" in proc.stderr and not out.exists()
