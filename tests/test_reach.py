@@ -286,3 +286,88 @@ def test_benchmark_sequential_reference_solves_the_stage_problem(obj_name: str, 
         np.testing.assert_allclose(ref["m"], ours.meeting_offset[j].numpy(), atol=1e-8)
         assert ref["phi"] == pytest.approx(float(ours.roll[j]), abs=1e-7)
         assert ref["err"] == pytest.approx(float(ours.position_error[j]), abs=1e-8)
+
+
+def _placed_pads(chain: reach.FingerChain, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Random palm placements and finger configurations, by forward kinematics: the approach points and
+    normals (object frame = the palm frame turned by a random rotation) and the pad's positions and normals."""
+    hand = chain.hand
+    g = torch.Generator().manual_seed(seed)
+    F = len(chain.dofs)
+    u = torch.rand(n, F + 1, generator=g, dtype=torch.float64)
+    a = chain.lower + (chain.upper - chain.lower) * u[:, :F]
+    s = chain.span_lo + (chain.span_hi - chain.span_lo) * u[:, F]
+    pad = chain.pad(a, s)
+    q, _ = torch.linalg.qr(torch.randn(n, 3, 3, generator=g, dtype=torch.float64))
+    R = q * torch.sign(torch.linalg.det(q))[:, None, None]  # object-from-palm rotations
+    offset = 0.1 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    normal = -(R @ hand.palm_approach)  # the approach axis is -n
+    point = (R @ hand.palm_point) + offset - hand.meta.palm.standoff * normal
+    pad_pos = (R @ pad.position.unsqueeze(-1)).squeeze(-1) + offset
+    pad_nrm = (R @ pad.normal.unsqueeze(-1)).squeeze(-1)
+    return point.numpy(), normal.numpy(), pad_pos.numpy(), pad_nrm.numpy()
+
+
+@pytest.mark.parametrize(("hand_name", "finger"), [("shadow", "ff"), ("barrett", "f1")])
+def test_reach_bound_admits_every_forward_kinematics_pose_and_rejects_far_targets(hand_name: str, finger: str) -> None:
+    """The reference bound (tests/reach_bound.py) itself, at tight tolerances: a target placed by forward
+    kinematics at a random palm pose and configuration, facing the pad's normal, is possible; the same
+    target 0.3 m farther along the approach axis (no finger is that long) is not, and facing away from the
+    pad's normal most are not."""
+    from tests.reach_bound import reach_bound
+
+    chain = reach.FingerChain(hand_of(hand_name), finger)
+    # Tight tolerances: only configurations and rolls near the generating one pass (the grid's slack aside).
+    params = dataclasses.replace(reach.ReachParams(), position_tolerance=0.0005, angle_tolerance_deg=1.0, meeting_radius=0.0)
+    points, normals, pad_pos, pad_nrm = _placed_pads(chain, 40, seed=3)
+    for i in range(len(points)):
+        ok = reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], pad_pos[i], pad_nrm[i], steps=21)
+        assert ok.possible.all(), f"pose {i}: a forward-kinematics pose judged impossible"
+        far = pad_pos[i] - 0.3 * normals[i]
+        assert not reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], far, pad_nrm[i], steps=21).possible.any()
+    # Facing the other way: most such targets are out of reach (a few configurations may turn the pad round).
+    away = [
+        reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], pad_pos[i], -pad_nrm[i], steps=21).possible[0]
+        for i in range(len(points))
+    ]
+    assert np.mean(away) < 0.5
+
+
+@pytest.mark.parametrize(
+    ("obj_name", "hand_name", "steps", "pad_steps"),
+    [("drill", "shadow", 41, 9), ("remote", "barrett", 101, 18), ("spray", "barrett", 101, 18)],
+)
+def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly_out_of_reach(
+    obj_name: str, hand_name: str, steps: int, pad_steps: int
+) -> None:
+    """Soundness against the independent bound (forward kinematics on a grid, the roll in closed form):
+    no point the stage calls reachable is one that no configuration, roll and pad offset can serve.
+
+    On the drill it also measures issue #3's grip: of the approach points on the grip behind the trigger
+    (z 6.5-17.5 cm, 5 mm or more behind the trigger face along t), the share that the Shadow index cannot
+    serve at the default tolerances (3 mm, 25 degrees, 1 cm meeting disc) whatever the solver, collisions
+    ignored. Measured 2026-12-20: 48 of 73 (the stage reaches 2)."""
+    from tests.reach_bound import reach_bound
+
+    cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
+    obj = load_object(cfg["object"])
+    hand = HandModel.load(cfg["hand"]["metadata"])
+    params = reach.ReachParams.from_config(cfg["reach"])
+    samples = sample.run(sample.SampleParams.from_config(cfg["sample"]), obj, seed=0)
+    finger = reach.resolve_functional_finger(hand, obj)
+    out = reach.run(params, samples, obj, hand, finger, seed=0)
+    bound = reach_bound(reach.FingerChain(hand, finger), params, samples.points, samples.normals,
+                        obj.functional_point, obj.function_direction, steps=steps, pad_steps=pad_steps)
+    print(f"{obj_name}/{hand_name}: {int(bound.possible.sum())} of {len(bound.possible)} points possible "
+          f"(slack {bound.position_slack * 1000:.1f} mm, {math.degrees(bound.angle_slack):.1f} deg), "
+          f"{int(out.reachable.sum())} reachable")
+    assert out.reachable.sum() > 0
+    assert not np.any(out.reachable & ~bound.possible)
+    assert bound.possible.mean() < 0.5  # the bound is not vacuous
+    if obj_name == "drill":
+        pts = samples.points
+        grip = ((pts - obj.functional_point) @ obj.function_direction > 0.005) & (pts[:, 2] > 0.065) & (pts[:, 2] < 0.175)
+        out_of_reach = int((grip & ~bound.possible).sum())
+        print(f"drill grip: {out_of_reach} of {int(grip.sum())} points no configuration serves, "
+              f"{int((grip & out.reachable).sum())} reachable")
+        assert out_of_reach >= 0.5 * grip.sum()
