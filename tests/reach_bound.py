@@ -16,8 +16,9 @@ closed form. Checking every node of a dense grid over the finger's DOF (within l
 offset, with the tolerances widened by how far the pad (position and normal) can move within half a
 grid step, is therefore exact in the roll and sound overall: a point found impossible here cannot be
 reached by any configuration, roll or pad offset. The meeting point's disc (``meeting_radius``
-around the functional point) is covered by widening the position tolerance by its radius, and
-collisions and the off-part test are ignored, so "possible" is only necessary for reachable.
+around the functional point, perpendicular to t) is covered by widening the position tolerance by its
+radius (a covering grid of meeting points changed the drill grip's count by 1 or 2 of 73), and collisions
+and the off-part test are ignored, so "possible" is only necessary for reachable.
 
 Nothing here calls the stage's IK: it is forward kinematics on a grid plus the closed form above.
 """
@@ -123,24 +124,24 @@ def reach_bound(
     m_perp = torch.sqrt((1.0 - m_a**2).clamp_min(0.0))
     psi_m = torch.atan2(m @ u2, m @ u1)
 
-    # The target's, per approach point (object frame, about -n through the contact point).
     n = torch.as_tensor(normals, dtype=dt)
     n = n / torch.linalg.norm(n, dim=-1, keepdim=True)
     a_obj = -n
     contact = torch.as_tensor(points, dtype=dt) + hand.meta.palm.standoff * n
-    x = torch.as_tensor(target, dtype=dt) - contact
-    t = torch.as_tensor(direction, dtype=dt).expand_as(n)
     b1, b2 = _azimuth_basis(a_obj)
+    t = torch.as_tensor(direction, dtype=dt).expand_as(n)
+    t_a = (t * a_obj).sum(-1)
+    t_perp = torch.sqrt((1.0 - t_a**2).clamp_min(0.0))
+    psi_t = torch.atan2((t * b2).sum(-1), (t * b1).sum(-1))
+    cos_tol = math.cos(min(math.radians(params.angle_tolerance_deg) + slack_a, math.pi))
+
+    # The meeting disc as its centre, with its radius added to the position tolerance.
+    tol_p = params.position_tolerance + params.meeting_radius + slack_p
+    x = torch.as_tensor(target, dtype=dt) - contact  # (N, 3) the target from each palm contact point
     h_x = (x * a_obj).sum(-1)
     x_perp = x - h_x.unsqueeze(-1) * a_obj
     rho_x = torch.linalg.norm(x_perp, dim=-1)
     theta_x = torch.atan2((x_perp * b2).sum(-1), (x_perp * b1).sum(-1))
-    t_a = (t * a_obj).sum(-1)
-    t_perp = torch.sqrt((1.0 - t_a**2).clamp_min(0.0))
-    psi_t = torch.atan2((t * b2).sum(-1), (t * b1).sum(-1))
-
-    tol_p = params.position_tolerance + params.meeting_radius + slack_p
-    cos_tol = math.cos(min(math.radians(params.angle_tolerance_deg) + slack_a, math.pi))
     possible = np.zeros(len(points), dtype=bool)
     for i in range(0, len(points), chunk):
         sl = slice(i, i + chunk)
