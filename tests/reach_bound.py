@@ -17,8 +17,8 @@ offset, with the tolerances widened by how far the pad (position and normal) can
 grid step, is therefore exact in the roll and sound overall: a point found impossible here cannot be
 reached by any configuration, roll or pad offset. The meeting point's disc (``meeting_radius``
 around the functional point, perpendicular to t) is covered by widening the position tolerance by its
-radius (a covering grid of meeting points changed the drill grip's count by 1 or 2 of 73), and collisions
-and the off-part test are ignored, so "possible" is only necessary for reachable.
+radius or, tighter, by a grid of meeting points with its covering radius; collisions and the off-part
+test are ignored, so "possible" is only necessary for reachable.
 
 Nothing here calls the stage's IK: it is forward kinematics on a grid plus the closed form above.
 """
@@ -65,6 +65,25 @@ def _azimuth_basis(axis: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return u1, torch.linalg.cross(axis, u1, dim=-1)
 
 
+def disc_cover(direction: torch.Tensor, radius: float, spacing: float) -> tuple[torch.Tensor, float]:
+    """Meeting-point offsets (K, 3) in the disc of ``radius`` perpendicular to ``direction`` (3,), metres,
+    such that every point of the disc lies within the returned covering radius of one of them.
+
+    A triangular lattice of ``spacing`` covers the plane within spacing / sqrt(3); its nodes near the
+    disc are projected onto it, which moves no node farther from any disc point (the disc is convex).
+    """
+    u1, u2 = _azimuth_basis(direction)
+    cover = spacing / math.sqrt(3.0)
+    k = math.ceil(radius / spacing) + 2
+    i, j = (z.reshape(-1).to(direction.dtype) for z in torch.meshgrid(torch.arange(-2 * k, 2 * k + 1),
+                                                                        torch.arange(-2 * k, 2 * k + 1), indexing="ij"))
+    x, y = spacing * (i + 0.5 * j), spacing * (math.sqrt(3.0) / 2.0) * j
+    r = torch.sqrt(x**2 + y**2)
+    keep = r <= radius + cover
+    scale = torch.where(r > radius, radius / r.clamp_min(1e-12), torch.ones_like(r))[keep]
+    return (scale * x[keep]).unsqueeze(-1) * u1 + (scale * y[keep]).unsqueeze(-1) * u2, cover
+
+
 def reach_bound(
     chain: FingerChain,
     params: ReachParams,
@@ -75,6 +94,7 @@ def reach_bound(
     steps: int = 41,
     pad_steps: int = 9,
     chunk: int = 4,
+    disc_spacing: float | None = None,
 ) -> ReachBound:
     """Which approach points (N, 3) with outward normals (N, 3) some finger configuration could serve.
 
@@ -85,6 +105,9 @@ def reach_bound(
         target, direction: the functional point (3,) and the function direction t (3,), object frame.
         steps: grid nodes per finger DOF (limits included). pad_steps: along the pad segment.
         chunk: approach points per tensor batch.
+        disc_spacing: metres; None: the meeting disc is its centre with the disc's radius added to the
+            position tolerance; else also a triangular grid of meeting points this far apart covering the
+            disc, with the grid's covering radius added instead (tighter).
     """
     hand = chain.hand
     dt = hand.dtype
@@ -135,24 +158,41 @@ def reach_bound(
     psi_t = torch.atan2((t * b2).sum(-1), (t * b1).sum(-1))
     cos_tol = math.cos(min(math.radians(params.angle_tolerance_deg) + slack_a, math.pi))
 
-    # The meeting disc as its centre, with its radius added to the position tolerance.
-    tol_p = params.position_tolerance + params.meeting_radius + slack_p
-    x = torch.as_tensor(target, dtype=dt) - contact  # (N, 3) the target from each palm contact point
-    h_x = (x * a_obj).sum(-1)
-    x_perp = x - h_x.unsqueeze(-1) * a_obj
-    rho_x = torch.linalg.norm(x_perp, dim=-1)
-    theta_x = torch.atan2((x_perp * b2).sum(-1), (x_perp * b1).sum(-1))
-    possible = np.zeros(len(points), dtype=bool)
-    for i in range(0, len(points), chunk):
-        sl = slice(i, i + chunk)
-        hx, rx = h_x[sl, None], rho_x[sl, None]
-        num = (h_p - hx) ** 2 + rho_p**2 + rx**2 - tol_p**2
-        den = 2.0 * rho_p * rx
-        # cos(delta_max): at most 1 where the position can be met; any delta where num <= -den.
-        cos_max = torch.where(den > 1e-12, num / den.clamp_min(1e-12), torch.where(num <= 0, -1.0, 2.0))
-        delta_max = torch.arccos(cos_max.clamp(-1.0, 1.0))
-        d0 = torch.remainder((psi_m - theta_p) - (psi_t[sl, None] - theta_x[sl, None]) + math.pi, 2 * math.pi) - math.pi
-        left = (d0.abs() - delta_max).clamp_min(0.0)  # the normal's azimuth still off t's at the best roll
-        cos_angle = m_a * t_a[sl, None] + m_perp * t_perp[sl, None] * torch.cos(left)
-        possible[sl] = ((cos_max <= 1.0) & (cos_angle >= cos_tol)).any(-1).numpy()
+    def served(x_target: torch.Tensor, tol_p: float, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) bool: some grid node puts the pad within ``tol_p`` metres of ``x_target`` (3,),
+        object frame, and within the angle tolerance of t, at some roll, from the approach points ``rows``."""
+        x = x_target - contact[rows]  # the target from each palm contact point
+        h_x = (x * a_obj[rows]).sum(-1)
+        x_perp = x - h_x.unsqueeze(-1) * a_obj[rows]
+        rho_x = torch.linalg.norm(x_perp, dim=-1)
+        theta_x = torch.atan2((x_perp * b2[rows]).sum(-1), (x_perp * b1[rows]).sum(-1))
+        ta, tp, pt = t_a[rows], t_perp[rows], psi_t[rows]
+        out = np.zeros(len(rows), dtype=bool)
+        for i in range(0, len(rows), chunk):
+            sl = slice(i, i + chunk)
+            hx, rx = h_x[sl, None], rho_x[sl, None]
+            num = (h_p - hx) ** 2 + rho_p**2 + rx**2 - tol_p**2
+            den = 2.0 * rho_p * rx
+            # cos(delta_max): at most 1 where the position can be met; any delta where num <= -den.
+            cos_max = torch.where(den > 1e-12, num / den.clamp_min(1e-12), torch.where(num <= 0, -1.0, 2.0))
+            delta_max = torch.arccos(cos_max.clamp(-1.0, 1.0))
+            d0 = torch.remainder((psi_m - theta_p) - (pt[sl, None] - theta_x[sl, None]) + math.pi, 2 * math.pi) - math.pi
+            left = (d0.abs() - delta_max).clamp_min(0.0)  # the normal's azimuth still off t's at the best roll
+            cos_angle = m_a * ta[sl, None] + m_perp * tp[sl, None] * torch.cos(left)
+            out[sl] = ((cos_max <= 1.0) & (cos_angle >= cos_tol)).any(-1).numpy()
+        return out
+
+    # The meeting disc as its centre with its radius added to the position tolerance; then, where that
+    # passes, as meeting points covering the disc with their covering radius added instead.
+    centre = torch.as_tensor(target, dtype=dt)
+    every = np.arange(len(points))
+    possible = served(centre, params.position_tolerance + params.meeting_radius + slack_p, every)
+    if disc_spacing is not None and params.meeting_radius > 0 and possible.any():
+        offsets, cover = disc_cover(torch.as_tensor(direction, dtype=dt), params.meeting_radius, disc_spacing)
+        rows = every[possible]
+        covered = np.zeros(len(rows), dtype=bool)
+        for offset in offsets:
+            open_rows = ~covered
+            covered[open_rows] = served(centre + offset, params.position_tolerance + cover + slack_p, rows[open_rows])
+        possible[rows] = covered
     return ReachBound(possible, slack_p, slack_a)

@@ -333,12 +333,32 @@ def test_reach_bound_admits_every_forward_kinematics_pose_and_rejects_far_target
     assert np.mean(away) < 0.5
 
 
+def test_disc_cover_covers_the_meeting_disc() -> None:
+    """Every point of the disc lies within the covering radius of an offset, and every offset in the disc."""
+    from tests.reach_bound import disc_cover
+
+    t = torch.tensor([0.3, -0.5, 0.81], dtype=torch.float64)
+    t = t / torch.linalg.norm(t)
+    offsets, cover = disc_cover(t, 0.01, 0.003)
+    assert torch.allclose(offsets @ t, torch.zeros(len(offsets), dtype=torch.float64), atol=1e-15)
+    assert float(torch.linalg.norm(offsets, dim=-1).max()) <= 0.01 + 1e-12
+    g = torch.Generator().manual_seed(0)
+    r = 0.01 * torch.sqrt(torch.rand(20_000, generator=g, dtype=torch.float64))
+    phi = 2 * math.pi * torch.rand(20_000, generator=g, dtype=torch.float64)
+    e1 = torch.linalg.cross(t, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), dim=-1)
+    e1 = e1 / torch.linalg.norm(e1)
+    e2 = torch.linalg.cross(t, e1, dim=-1)
+    disc = (r * torch.cos(phi)).unsqueeze(-1) * e1 + (r * torch.sin(phi)).unsqueeze(-1) * e2
+    assert float(torch.cdist(disc, offsets).amin(-1).max()) <= cover + 1e-12
+    assert cover == pytest.approx(0.003 / math.sqrt(3))
+
+
 @pytest.mark.parametrize(
-    ("obj_name", "hand_name", "steps", "pad_steps"),
-    [("drill", "shadow", 41, 9), ("remote", "barrett", 101, 18), ("spray", "barrett", 101, 18)],
+    ("obj_name", "hand_name", "steps", "pad_steps", "disc_spacing"),
+    [("drill", "shadow", 41, 9, None), ("remote", "barrett", 101, 18, 0.003), ("spray", "barrett", 101, 18, 0.003)],
 )
 def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly_out_of_reach(
-    obj_name: str, hand_name: str, steps: int, pad_steps: int
+    obj_name: str, hand_name: str, steps: int, pad_steps: int, disc_spacing: float | None
 ) -> None:
     """Soundness against the independent bound (forward kinematics on a grid, the roll in closed form):
     no point the stage calls reachable is one that no configuration, roll and pad offset can serve.
@@ -346,7 +366,8 @@ def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly
     On the drill it also measures issue #3's grip: of the approach points on the grip behind the trigger
     (z 6.5-17.5 cm, 5 mm or more behind the trigger face along t), the share that the Shadow index cannot
     serve at the default tolerances (3 mm, 25 degrees, 1 cm meeting disc) whatever the solver, collisions
-    ignored. Measured 2026-12-20: 48 of 73 (the stage reaches 2)."""
+    ignored. Measured 2026-12-20: 48 of 73 (the stage reaches 2). On the remote the Barrett's f1 can serve at
+    most 15 of the 500 approach points (the meeting disc covered by a 3 mm grid; the stage reaches 3)."""
     from tests.reach_bound import reach_bound
 
     cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
@@ -357,13 +378,16 @@ def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly
     finger = reach.resolve_functional_finger(hand, obj)
     out = reach.run(params, samples, obj, hand, finger, seed=0)
     bound = reach_bound(reach.FingerChain(hand, finger), params, samples.points, samples.normals,
-                        obj.functional_point, obj.function_direction, steps=steps, pad_steps=pad_steps)
+                        obj.functional_point, obj.function_direction, steps=steps, pad_steps=pad_steps,
+                        disc_spacing=disc_spacing)
     print(f"{obj_name}/{hand_name}: {int(bound.possible.sum())} of {len(bound.possible)} points possible "
           f"(slack {bound.position_slack * 1000:.1f} mm, {math.degrees(bound.angle_slack):.1f} deg), "
           f"{int(out.reachable.sum())} reachable")
     assert out.reachable.sum() > 0
     assert not np.any(out.reachable & ~bound.possible)
     assert bound.possible.mean() < 0.5  # the bound is not vacuous
+    if obj_name == "remote":
+        assert bound.possible.sum() <= 25  # the Barrett's f1 serves few palm placements on the flat remote
     if obj_name == "drill":
         pts = samples.points
         grip = ((pts - obj.functional_point) @ obj.function_direction > 0.005) & (pts[:, 2] > 0.065) & (pts[:, 2] < 0.175)
