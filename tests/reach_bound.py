@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from stages.reach import FingerChain, ReachEnvelope, ReachParams
+from stages.reach import FingerChain, ReachEnvelope, ReachParams, disc_basis
 
 #: Safety factor on the grid's half-step motion (a difference over a step underestimates the
 #: largest derivative inside it).
@@ -56,13 +56,9 @@ class ReachBound:
 
 
 def _azimuth_basis(axis: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two unit vectors (..., 3) completing ``axis`` (..., 3) to a right-handed frame."""
-    ref = torch.zeros_like(axis)
-    ref[..., 0] = 1.0
-    ref = torch.where(axis[..., :1].abs() > 0.9, torch.roll(ref, 1, dims=-1), ref)
-    u1 = ref - (ref * axis).sum(-1, keepdim=True) * axis
-    u1 = u1 / torch.linalg.norm(u1, dim=-1, keepdim=True)
-    return u1, torch.linalg.cross(axis, u1, dim=-1)
+    """Two unit vectors (..., 3) completing ``axis`` (..., 3) to a right-handed frame (the stage's disc basis)."""
+    basis = disc_basis(axis.reshape(-1, 3))
+    return basis[..., 0].reshape(axis.shape), basis[..., 1].reshape(axis.shape)
 
 
 def disc_cover(direction: torch.Tensor, radius: float, spacing: float) -> tuple[torch.Tensor, float]:
