@@ -210,6 +210,13 @@ def _refined_region(object_name: str) -> tuple:
     return obj, samples.points[heat.region], samples.normals[heat.region], samples.points, out
 
 
+def _drill_grip(obj, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: the generated drill's points on the grip behind the trigger (5 mm or more behind its face
+    along t, z between the battery's top at 6.5 cm and the housing at 17.5 cm)."""
+    behind = (points - obj.functional_point) @ obj.function_direction > 0.005
+    return behind & (points[:, 2] > 0.065) & (points[:, 2] < 0.175)
+
+
 def test_drill_region_lies_behind_the_trigger_above_the_battery() -> None:
     """Drill (t = -x: the trigger is pulled toward the grip): the palm belongs behind the trigger.
 
@@ -232,9 +239,7 @@ def test_drill_region_lies_behind_the_trigger_above_the_battery() -> None:
     behind = (points - obj.functional_point) @ obj.function_direction > 0.005
     above_battery = points[:, 2] > 0.065
     on_grip = points[:, 2] < 0.175
-    grip = ((approach - obj.functional_point) @ obj.function_direction > 0.005) & (approach[:, 2] > 0.065) & (
-        approach[:, 2] < 0.175
-    )
+    grip = _drill_grip(obj, approach)
     why = np.bincount(out.outcome[grip], minlength=len(REACH_OUTCOMES))
     print(f"drill: {len(points)} region points, {behind.mean():.0%} behind the trigger, {on_grip.mean():.0%} at grip height")
     print(f"drill grip points behind the trigger: {int(grip.sum())}, best outcome "
@@ -389,8 +394,7 @@ def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly
     if obj_name == "remote":
         assert bound.possible.sum() <= 25  # the Barrett's f1 serves few palm placements on the flat remote
     if obj_name == "drill":
-        pts = samples.points
-        grip = ((pts - obj.functional_point) @ obj.function_direction > 0.005) & (pts[:, 2] > 0.065) & (pts[:, 2] < 0.175)
+        grip = _drill_grip(obj, samples.points)
         out_of_reach = int((grip & ~bound.possible).sum())
         print(f"drill grip: {out_of_reach} of {int(grip.sum())} points no configuration serves, "
               f"{int((grip & out.reachable).sum())} reachable")
