@@ -81,7 +81,7 @@ COLUMNS: dict[str, str] = {
     "functional_distance_m": "functional pad to the functional part, metres",
     "functional_angle_rad": "functional pad normal to the function direction, radians",
     "penetration_m": "deepest hand-object penetration, metres (<= 0: none)",
-    "contact_count": "virtual contacts on the surface",
+    "contact_count": "links (palm included) with a collision sphere within plan.contact_distance of the surface",
     "epsilon": "Ferrari-Canny epsilon of all contacts",
     "volume": "wrench-hull volume of all contacts",
     "epsilon_holding": "epsilon without the functional finger's contacts",

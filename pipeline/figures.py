@@ -841,7 +841,7 @@ def grasp_caption(
         f"{grasps.energy_functional[i]:.2f}, palm {grasps.energy_palm[i]:.2f})   |   functional pad "
         f"{1000 * grasps.functional_distance[i]:.1f} mm / {math.degrees(grasps.functional_angle[i]):.0f} deg "
         f"from the part   |   penetration {1000 * max(0.0, float(grasps.penetration[i])):.1f} mm   |   "
-        f"{int(grasps.contact_count[i])} contacts   |   epsilon {format_epsilon(grasps.epsilon[i])} "
+        f"{int(grasps.contact_count[i])} links touching   |   epsilon {format_epsilon(grasps.epsilon[i])} "
         f"(holding {format_epsilon(grasps.epsilon_holding[i])})"
     )
     if bool(grasps.success[i]):

@@ -320,7 +320,8 @@ class Grasps:
         functional_angle: (G,) radians, pad normal to the function direction t.
         penetration: (G,) metres, deepest collision-sphere penetration into the object or of two fingers'
             spheres into each other (<= 0: none).
-        contact_count: (G,) virtual contacts within the contact distance of the surface.
+        contact_count: (G,) links (palm included) touching: with a collision sphere within the contact
+            distance of the surface (:mod:`pipeline.contact_report` lists their contact points).
         epsilon, volume: (G,) Ferrari-Canny epsilon and wrench-hull volume of all contacts.
         epsilon_holding, volume_holding: (G,) the same without the functional finger's contacts.
         functional_ok: (G,) bool, pad on the functional part within tolerance, facing t.
@@ -441,7 +442,7 @@ class Grasps:
             f"functional {self.energy_functional[i]:.2f}, palm {self.energy_palm[i]:.2f}), "
             f"pad {1000 * self.functional_distance[i]:.1f} mm / "
             f"{np.degrees(self.functional_angle[i]):.0f} deg from the part, penetration "
-            f"{1000 * max(0.0, float(self.penetration[i])):.1f} mm, {int(self.contact_count[i])} contacts, "
+            f"{1000 * max(0.0, float(self.penetration[i])):.1f} mm, {int(self.contact_count[i])} links touching, "
             f"epsilon {format_epsilon(self.epsilon[i])} (holding {format_epsilon(self.epsilon_holding[i])})"
         )
         timing = f"; {self.seconds_per_attempt:.2f} s per attempt"

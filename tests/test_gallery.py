@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
+from test_figures import magenta_pixels
 
 from pipeline import gallery
 from pipeline.gallery import BEGIN, END, GRASP_SIZE, HEATMAP_SIZE, PairResult, readme_table, replace_block
@@ -40,6 +42,9 @@ def test_gallery_renders_figures_and_fills_the_tables(tmp_path: Path) -> None:
     assert shadow.heatmap == "heatmap_aerosol_shadow.png" and shadow.grasp == "grasp_aerosol_shadow.png"
     assert Image.open(out / shadow.heatmap).size == HEATMAP_SIZE
     assert Image.open(out / shadow.grasp).size == GRASP_SIZE
+    # The grasp's contacts are drawn as in a run folder's figure: magenta below the caption band.
+    band = max(56, GRASP_SIZE[1] // 6)
+    assert magenta_pixels(np.asarray(Image.open(out / shadow.grasp).convert("RGB"))[band:]) > 0
     assert "reachable" in shadow.heatmap_text
     assert shadow.grasp_text.startswith("functional grasp in" if shadow.functional else "no functional grasp in")
     # The Barrett's F1 reaches the aerosol's nozzle from no palm placement: said so, no figure, the stale one gone.
