@@ -313,67 +313,73 @@ def _placed_pads(chain: reach.FingerChain, n: int, seed: int) -> tuple[np.ndarra
     return point.numpy(), normal.numpy(), pad_pos.numpy(), pad_nrm.numpy()
 
 
-@pytest.mark.parametrize(("hand_name", "finger"), [("shadow", "ff"), ("barrett", "f1")])
-def test_reach_bound_admits_every_forward_kinematics_pose_and_rejects_far_targets(hand_name: str, finger: str) -> None:
-    """The reference bound (tests/reach_bound.py) itself, at tight tolerances: a target placed by forward
-    kinematics at a random palm pose and configuration, facing the pad's normal, is possible; the same
-    target 0.3 m farther along the approach axis (no finger is that long) is not, and facing away from the
-    pad's normal most are not."""
-    from tests.reach_bound import reach_bound
+CHAINS = [("shadow", "ff"), ("barrett", "f1"), ("shadow", "th")]
+
+
+@pytest.mark.parametrize(("hand_name", "finger"), CHAINS)
+def test_certificate_rates_bound_the_pad_motion(hand_name: str, finger: str) -> None:
+    """The certificate's rate bounds (tests/reach_certificate.py) hold for forward kinematics: from random box
+    centres to random configurations inside boxes of random half-widths (up to 0.3 rad), the pad moves at
+    most sum_d |da_d| rate_d + |ds| with the box's local rates, and at most the global ones, and its normal
+    turns at most sum_d |da_d| turn_d."""
+    from tests.reach_certificate import chain_rates
 
     chain = reach.FingerChain(hand_of(hand_name), finger)
-    # Tight tolerances: only configurations and rolls near the generating one pass (the grid's slack aside).
-    params = dataclasses.replace(reach.ReachParams(), position_tolerance=0.0005, angle_tolerance_deg=1.0, meeting_radius=0.0)
-    points, normals, pad_pos, pad_nrm = _placed_pads(chain, 40, seed=3)
+    rates = chain_rates(chain)
+    g = torch.Generator().manual_seed(1)
+    F, n = len(chain.dofs), 4000
+    width = chain.upper - chain.lower
+    half = 0.3 * torch.rand(n, F, generator=g, dtype=torch.float64) ** 2
+    centre = chain.lower + half + (width - 2 * half).clamp_min(0) * torch.rand(n, F, generator=g, dtype=torch.float64)
+    half_s = 0.5 * (chain.span_hi - chain.span_lo) * torch.rand(n, generator=g, dtype=torch.float64)
+    s0 = 0.5 * (chain.span_lo + chain.span_hi) + 0 * half_s
+    da = half * (2 * torch.rand(n, F, generator=g, dtype=torch.float64) - 1)
+    ds = half_s * (2 * torch.rand(n, generator=g, dtype=torch.float64) - 1)
+    q0 = chain.joint_values(centre)
+    R, p, axes = chain.hand.tree.forward_body(q0, chain.pad_body)
+    p0 = chain.pad(centre, s0)
+    anchors = torch.stack([axes[j][1] for j in chain.joints], dim=-2)
+    local = rates.local(torch.linalg.norm(p0.position.unsqueeze(-2) - anchors, dim=-1), half, half_s)
+    p1 = chain.pad(centre + da, s0 + ds)
+    moved = torch.linalg.norm(p1.position - p0.position, dim=-1)
+    turned = torch.arccos((p0.normal * p1.normal).sum(-1).clamp(-1, 1))
+    assert bool((moved <= (da.abs() * local).sum(-1) + ds.abs() + 1e-12).all())
+    assert bool((local <= rates.position + 1e-15).all())
+    assert bool((turned <= da.abs() @ rates.turn + 1e-9).all())
+    # Not vacuous: the local rates are tighter than the global ones, and some steps come near them.
+    small = half.amax(-1) < 0.05
+    assert float(local[small].mean()) < 0.9 * float(rates.position.mean())
+    assert float((moved / ((da.abs() * local).sum(-1) + ds.abs())).max()) > 0.3
+
+
+@pytest.mark.parametrize(("hand_name", "finger"), CHAINS)
+def test_certificate_serves_forward_kinematics_poses_and_excludes_far_targets(hand_name: str, finger: str) -> None:
+    """The certificate at tight tolerances (0.5 mm, 2 degrees, no meeting disc): a target placed by forward
+    kinematics at a random palm pose and configuration, facing the pad's normal, is never proven impossible
+    and mostly gets a witness; the same target 0.3 m farther along the approach axis (no finger is that long)
+    is proven impossible; facing away from the pad's normal, most are not possible."""
+    from tests.reach_certificate import certify_reach
+
+    chain = reach.FingerChain(hand_of(hand_name), finger)
+    params = dataclasses.replace(reach.ReachParams(), position_tolerance=0.0005, angle_tolerance_deg=2.0, meeting_radius=0.0)
+    points, normals, pad_pos, pad_nrm = _placed_pads(chain, 20, seed=3)
+    served, far, away = [], [], []
     for i in range(len(points)):
-        ok = reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], pad_pos[i], pad_nrm[i], steps=21)
-        assert ok.possible.all(), f"pose {i}: a forward-kinematics pose judged impossible"
-        far = pad_pos[i] - 0.3 * normals[i]
-        assert not reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], far, pad_nrm[i], steps=21).possible.any()
-    # Facing the other way: most such targets are out of reach (a few configurations may turn the pad round).
-    away = [
-        reach_bound(chain, params, points[i : i + 1], normals[i : i + 1], pad_pos[i], -pad_nrm[i], steps=21).possible[0]
-        for i in range(len(points))
-    ]
-    assert np.mean(away) < 0.5
+        one = (chain, params, points[i : i + 1], normals[i : i + 1])
+        c = certify_reach(*one, pad_pos[i], pad_nrm[i])
+        assert not c.impossible[0], f"pose {i}: a forward-kinematics pose proven impossible"
+        served.append(c.possible[0])
+        far.append(certify_reach(*one, pad_pos[i] - 0.3 * normals[i], pad_nrm[i]).impossible[0])
+        away.append(certify_reach(*one, pad_pos[i], -pad_nrm[i]).possible[0])
+    print(f"{hand_name}/{finger}: {sum(served)} of {len(served)} poses served, {sum(far)} far targets excluded, "
+          f"{sum(away)} facing away served")
+    assert np.mean(served) >= 0.9 and all(far) and np.mean(away) < 0.5
 
 
-def test_disc_cover_covers_the_meeting_disc() -> None:
-    """Every point of the disc lies within the covering radius of an offset, and every offset in the disc."""
-    from tests.reach_bound import disc_cover
-
-    t = torch.tensor([0.3, -0.5, 0.81], dtype=torch.float64)
-    t = t / torch.linalg.norm(t)
-    offsets, cover = disc_cover(t, 0.01, 0.003)
-    assert torch.allclose(offsets @ t, torch.zeros(len(offsets), dtype=torch.float64), atol=1e-15)
-    assert float(torch.linalg.norm(offsets, dim=-1).max()) <= 0.01 + 1e-12
-    g = torch.Generator().manual_seed(0)
-    r = 0.01 * torch.sqrt(torch.rand(20_000, generator=g, dtype=torch.float64))
-    phi = 2 * math.pi * torch.rand(20_000, generator=g, dtype=torch.float64)
-    e1 = torch.linalg.cross(t, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), dim=-1)
-    e1 = e1 / torch.linalg.norm(e1)
-    e2 = torch.linalg.cross(t, e1, dim=-1)
-    disc = (r * torch.cos(phi)).unsqueeze(-1) * e1 + (r * torch.sin(phi)).unsqueeze(-1) * e2
-    assert float(torch.cdist(disc, offsets).amin(-1).max()) <= cover + 1e-12
-    assert cover == pytest.approx(0.003 / math.sqrt(3))
-
-
-@pytest.mark.parametrize(
-    ("obj_name", "hand_name", "steps", "pad_steps", "disc_spacing"),
-    [("drill", "shadow", 41, 9, None), ("remote", "barrett", 101, 18, 0.003), ("spray", "barrett", 101, 18, 0.003)],
-)
-def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly_out_of_reach(
-    obj_name: str, hand_name: str, steps: int, pad_steps: int, disc_spacing: float | None
-) -> None:
-    """Soundness against the independent bound (forward kinematics on a grid, the roll in closed form):
-    no point the stage calls reachable is one that no configuration, roll and pad offset can serve.
-
-    On the drill it also measures issue #3's grip: of the approach points on the grip behind the trigger
-    (z 6.5-17.5 cm, 5 mm or more behind the trigger face along t), the share that the Shadow index cannot
-    serve at the default tolerances (3 mm, 25 degrees, 1 cm meeting disc) whatever the solver, collisions
-    ignored. Measured 2026-12-20: 48 of 73 (the stage reaches 2). On the remote the Barrett's f1 can serve at
-    most 15 of the 500 approach points (the meeting disc covered by a 3 mm grid; the stage reaches 3)."""
-    from tests.reach_bound import reach_bound
+def _certified(obj_name: str, hand_name: str, every: int = 1) -> tuple:
+    """The default sample and reach of a pair, and the certificate of every ``every``-th approach point
+    (the others are left undecided)."""
+    from tests.reach_certificate import certify_reach
 
     cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
     obj = load_object(cfg["object"])
@@ -381,21 +387,83 @@ def test_stage_reaches_only_points_the_bound_allows_and_the_drill_grip_is_mostly
     params = reach.ReachParams.from_config(cfg["reach"])
     samples = sample.run(sample.SampleParams.from_config(cfg["sample"]), obj, seed=0)
     finger = reach.resolve_functional_finger(hand, obj)
+    chain = reach.FingerChain(hand, finger)
     out = reach.run(params, samples, obj, hand, finger, seed=0)
-    bound = reach_bound(reach.FingerChain(hand, finger), params, samples.points, samples.normals,
-                        obj.functional_point, obj.function_direction, steps=steps, pad_steps=pad_steps,
-                        disc_spacing=disc_spacing)
-    print(f"{obj_name}/{hand_name}: {int(bound.possible.sum())} of {len(bound.possible)} points possible "
-          f"(slack {bound.position_slack * 1000:.1f} mm, {math.degrees(bound.angle_slack):.1f} deg), "
-          f"{int(out.reachable.sum())} reachable")
+    keep = np.zeros(len(samples.points), dtype=bool)
+    keep[::every] = True
+    part = certify_reach(chain, params, samples.points[keep], samples.normals[keep], obj.functional_point,
+                         obj.function_direction)
+    cert = dataclasses.replace(
+        part,
+        **{name: np.full((len(keep), *getattr(part, name).shape[1:]), fill, getattr(part, name).dtype)
+           for name, fill in [("impossible", False), ("possible", False), ("dofs", np.nan), ("pad_offset", np.nan),
+                              ("meeting_offset", np.nan), ("roll", np.nan)]},
+    )
+    for name in ("impossible", "possible", "dofs", "pad_offset", "meeting_offset", "roll"):
+        getattr(cert, name)[keep] = getattr(part, name)
+    return obj, hand, chain, params, samples, out, cert, keep
+
+
+def _outcomes(out, mask: np.ndarray) -> str:
+    """The stage's best-trial outcomes at the points ``mask``, in words."""
+    from stages.artifacts import REACH_OUTCOMES
+
+    counts = np.bincount(out.outcome[mask], minlength=len(REACH_OUTCOMES))
+    return ", ".join(f"{c} {n}" for n, c in zip(REACH_OUTCOMES, counts.tolist(), strict=True) if c)
+
+
+@pytest.mark.parametrize(
+    ("obj_name", "hand_name", "every"),
+    [("drill", "shadow", 1), ("remote", "barrett", 1), ("spray", "barrett", 1), ("remote_slim", "shadow", 5)],
+)
+def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
+    obj_name: str, hand_name: str, every: int
+) -> None:
+    """Soundness against the independent certificate (branch and bound over the finger's DOF, pad and meeting
+    offsets, the roll in closed form): no point the stage calls reachable is one proven impossible, and every
+    witness re-checks with plain forward kinematics at its roll (pad within 3 mm of a meeting point inside the
+    1 cm disc, within 25 degrees of t, DOF within limits).
+
+    Measured 2026-12-21 (default sample and reach; the test prints the counts): of the 73 approach points on
+    the drill's grip behind the trigger (z 6.5-17.5 cm, 5 mm or more behind the trigger face along t), the
+    Shadow index provably serves none of 58, whatever the solver, collisions ignored; a witness serves 14 (the
+    stage reaches 2, and collides at 9). The Barrett's f1 serves at most 13 of the remote's 500 points (the
+    stage reaches 3). The Shadow thumb on the slim remote (4 DOF) is certified on every 5th point."""
+    from tests.reach_certificate import palm_rotation
+
+    obj, hand, chain, params, samples, out, cert, keep = _certified(obj_name, hand_name, every)
+    print(f"{obj_name}/{hand_name}: {int(cert.impossible[keep].sum())} impossible, {int(cert.possible[keep].sum())} "
+          f"possible, {int(cert.undecided[keep].sum())} undecided of {int(keep.sum())} points "
+          f"({cert.rounds} rounds); the stage reaches {int(out.reachable[keep].sum())}; "
+          f"its best trial at the possible points: {_outcomes(out, cert.possible & keep)}")
     assert out.reachable.sum() > 0
-    assert not np.any(out.reachable & ~bound.possible)
-    assert bound.possible.mean() < 0.5  # the bound is not vacuous
+    assert (out.reachable & keep).sum() > 0 and not np.any(out.reachable & cert.impossible)
+    assert cert.impossible[keep].mean() > 0.3  # the certificate decides
+    # Every witness by plain forward kinematics: the palm on its approach point at the witness's roll.
+    ok = np.nonzero(cert.possible)[0]
+    n = torch.as_tensor(samples.normals[ok])
+    n = n / torch.linalg.norm(n, dim=-1, keepdim=True)
+    R = palm_rotation(hand.palm_approach, n, torch.as_tensor(cert.roll[ok]))
+    assert torch.allclose(R @ hand.palm_approach, -n, atol=1e-12)
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-12)
+    dofs = torch.as_tensor(cert.dofs[ok])
+    assert bool(((dofs >= chain.lower) & (dofs <= chain.upper)).all())
+    pad = chain.pad(dofs, torch.as_tensor(cert.pad_offset[ok]))
+    contact = torch.as_tensor(samples.points[ok]) + hand.meta.palm.standoff * n
+    pos = contact + (R @ (pad.position - hand.palm_point).unsqueeze(-1)).squeeze(-1)
+    normal = (R @ pad.normal.unsqueeze(-1)).squeeze(-1)
+    offset = torch.as_tensor(cert.meeting_offset[ok])
+    t = torch.as_tensor(obj.function_direction) / np.linalg.norm(obj.function_direction)
+    assert float(torch.linalg.norm(offset, dim=-1).max()) <= params.meeting_radius + 1e-12
+    assert float((offset @ t).abs().max()) < 1e-12
+    error = torch.linalg.norm(pos - torch.as_tensor(obj.functional_point) - offset, dim=-1)
+    assert float(error.max()) <= params.position_tolerance
+    assert float(torch.arccos((normal @ t).clamp(-1, 1)).max()) <= math.radians(params.angle_tolerance_deg)
     if obj_name == "remote":
-        assert bound.possible.sum() <= 25  # the Barrett's f1 serves few palm placements on the flat remote
+        assert (~cert.impossible).sum() <= 20  # the Barrett's f1 serves few palm placements on the flat remote
     if obj_name == "drill":
         grip = _drill_grip(obj, samples.points)
-        out_of_reach = int((grip & ~bound.possible).sum())
-        print(f"drill grip: {out_of_reach} of {int(grip.sum())} points no configuration serves, "
-              f"{int((grip & out.reachable).sum())} reachable")
-        assert out_of_reach >= 0.5 * grip.sum()
+        print(f"drill grip: {int((grip & cert.impossible).sum())} of {int(grip.sum())} points no configuration "
+              f"serves, {int((grip & cert.possible).sum())} served by a witness, {int((grip & cert.undecided).sum())} "
+              f"undecided; the stage's best trial at the served ones: {_outcomes(out, grip & cert.possible)}")
+        assert (grip & cert.impossible).sum() >= 0.7 * grip.sum()
