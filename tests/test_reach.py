@@ -318,11 +318,11 @@ CHAINS = [("shadow", "ff"), ("barrett", "f1"), ("shadow", "th")]
 
 @pytest.mark.parametrize(("hand_name", "finger"), CHAINS)
 def test_certificate_rates_bound_the_pad_motion(hand_name: str, finger: str) -> None:
-    """The certificate's rate bounds (tests/reach_certificate.py) hold for forward kinematics: from random box
+    """The certificate's rate bounds (pipeline/reach_certificate.py) hold for forward kinematics: from random box
     centres to random configurations inside boxes of random half-widths (up to 0.3 rad), the pad moves at
     most sum_d |da_d| rate_d + |ds| with the box's local rates, and at most the global ones, and its normal
     turns at most sum_d |da_d| turn_d."""
-    from tests.reach_certificate import chain_rates
+    from pipeline.reach_certificate import chain_rates
 
     chain = reach.FingerChain(hand_of(hand_name), finger)
     rates = chain_rates(chain)
@@ -358,7 +358,7 @@ def test_certificate_serves_forward_kinematics_poses_and_excludes_far_targets(ha
     kinematics at a random palm pose and configuration, facing the pad's normal, is never proven impossible
     and mostly gets a witness; the same target 0.3 m farther along the approach axis (no finger is that long)
     is proven impossible; facing away from the pad's normal, most are not possible."""
-    from tests.reach_certificate import certify_reach
+    from pipeline.reach_certificate import certify_reach
 
     chain = reach.FingerChain(hand_of(hand_name), finger)
     params = dataclasses.replace(reach.ReachParams(), position_tolerance=0.0005, angle_tolerance_deg=2.0, meeting_radius=0.0)
@@ -379,7 +379,7 @@ def test_certificate_serves_forward_kinematics_poses_and_excludes_far_targets(ha
 def _certified(obj_name: str, hand_name: str, every: int = 1) -> tuple:
     """The default sample and reach of a pair, and the certificate of every ``every``-th approach point
     (the others are left undecided)."""
-    from tests.reach_certificate import certify_reach
+    from pipeline.reach_certificate import certify_reach
 
     cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
     obj = load_object(cfg["object"])
@@ -429,7 +429,7 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     Shadow index provably serves none of 58, whatever the solver, collisions ignored; a witness serves 14 (the
     stage reaches 2, and collides at 9). The Barrett's f1 serves at most 13 of the remote's 500 points (the
     stage reaches 3). The Shadow thumb on the slim remote (4 DOF) is certified on every 5th point."""
-    from tests.reach_certificate import palm_rotation
+    from pipeline.reach_certificate import palm_rotation
 
     obj, hand, chain, params, samples, out, cert, keep = _certified(obj_name, hand_name, every)
     print(f"{obj_name}/{hand_name}: {int(cert.impossible[keep].sum())} impossible, {int(cert.possible[keep].sum())} "

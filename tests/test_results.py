@@ -112,3 +112,13 @@ def test_bench_without_its_command_and_readme_without_markers_are_refused(tmp_pa
         results_markdown(None, None, [bench])
     with pytest.raises(UserInputError, match="expected one"):
         replace_between_markers("no markers", "x", "README.md")
+
+
+def test_reach_certificate_goes_in_with_its_source(tmp_path: Path) -> None:
+    folder = tmp_path / "cert"
+    with pytest.raises(UserInputError, match="no reach_certificate.md"):
+        results_markdown(None, None, [], folder)
+    folder.mkdir()
+    (folder / "reach_certificate.md").write_text("# Reach certificate\n\n| object |\n|---|\n| drill |\n")
+    md = results_markdown(None, None, [], folder)
+    assert f"From `{folder / 'reach_certificate.md'}`" in md and "### Reach certificate" in md and "| drill |" in md

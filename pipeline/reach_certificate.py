@@ -1,4 +1,18 @@
-"""An independent certificate for the reach stage: which approach points the finger can or cannot serve.
+"""``python -m pipeline.reach_certificate``: which approach points the functional finger can or cannot serve.
+
+An independent check of the reach stage (``stages/reach.py``) for every shipped object x hand (or
+those given): per pair, how many of the sample stage's approach points no finger configuration can
+serve (a proof), how many a configuration provably serves (a witness), how many stay undecided,
+and what the stage's best trial ended as at the served ones. It tells whether a thin heatmap is
+the hand's geometry or the solver, and whether more ``reach.trials`` can help::
+
+    python -m pipeline.reach_certificate --objects drill --hands shadow
+    python -m pipeline.reach_certificate --every 5 --out outputs/reach_certificate   # a subsample of points
+
+It writes ``reach_certificate.md`` and ``.csv`` into ``--out`` and nothing into the store (sample
+and reach run through its cache). Any further arguments are config overrides for every pair.
+
+How it decides.
 
 For a palm placed on an approach point (its contact point at p + standoff n, its approach axis
 along -n, its roll about that axis free), the functional pad at finger configuration a and pad
@@ -39,13 +53,24 @@ Nothing here calls the stage's IK: it is forward kinematics at box centres plus 
 
 from __future__ import annotations
 
+import csv
 import math
+import sys
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from stages.reach import FingerChain, ReachEnvelope, ReachParams, disc_basis
+from pipeline.config import PROJECT_ROOT, available_options, compose
+from pipeline.consistency import HANDS, _Parser, _positive
+from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
+from stages.errors import UserInputError
+from stages.hand_model import HandModel
+from stages.object_model import load_object
+from stages.reach import FingerChain, ReachEnvelope, ReachParams, disc_basis, resolve_functional_finger
 
 #: Boxes per DOF range at the start (the pad and meeting offsets start as one box each).
 START_SPLITS = 4
@@ -325,3 +350,170 @@ def certify_reach(
             owner = torch.cat([owner, owner])
             box_lo, box_hi = torch.cat([lo_a, lo_b]), torch.cat([hi_a, hi_b])
     return ReachCertificate(impossible, possible, w_dofs, w_pad, w_meet, w_roll, rounds_run)
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+
+
+@dataclass(frozen=True)
+class PairCertificate:
+    """One object x hand: the certificate of its (every ``every``-th) approach points against the stage.
+
+    Attributes:
+        object, hand, finger: config names and the functional finger.
+        points: approach points certified. impossible, possible, undecided: their counts.
+        reachable: of them, the stage's reachable points (None: the stage found none at all and stopped).
+        outcomes: the stage's best-trial outcome counts at the possible points ({} without a stage result).
+        seconds: the certificate's wall time. note: why a pair has no certificate ('' otherwise).
+    """
+
+    object: str
+    hand: str
+    finger: str = ""
+    points: int = 0
+    impossible: int = 0
+    possible: int = 0
+    undecided: int = 0
+    reachable: int | None = None
+    outcomes: dict[str, int] | None = None
+    seconds: float = 0.0
+    note: str = ""
+
+
+def certify_pair(obj_name: str, hand_name: str, every: int, overrides: Sequence[str],
+                 max_rounds: int = 60, max_boxes: int = 400_000) -> PairCertificate:
+    """Sample and reach (through the cache) one pair, then certify every ``every``-th approach point."""
+    from pipeline.runner import run_pipeline
+
+    args = [f"+object={obj_name}", f"+hand={hand_name}", *overrides]
+
+    def run(stages: str) -> dict:
+        cfg = compose([*args, f"stages=[{stages}]"])
+        return run_pipeline(cfg, run_dir=None, show_progress=False, log=lambda line: None).artifacts
+
+    cfg = compose(args)
+    obj = load_object(cfg["object"])
+    hand = HandModel.load(cfg["hand"]["metadata"])
+    try:
+        finger = resolve_functional_finger(hand, obj)
+    except UserInputError as exc:
+        return PairCertificate(obj_name, hand_name, note=str(exc).splitlines()[0])
+    samples: ApproachSamples
+    reach_map: ReachMap | None
+    try:
+        artifacts = run("sample,reach")
+        samples, reach_map = artifacts["sample"], artifacts["reach"]
+    except UserInputError:  # no reachable placement: the stage stops; the certificate says whether any exists
+        samples, reach_map = run("sample")["sample"], None
+    keep = np.arange(0, len(samples.points), every)
+    t0 = time.perf_counter()
+    cert = certify_reach(FingerChain(hand, finger), ReachParams.from_config(cfg["reach"]), samples.points[keep],
+                         samples.normals[keep], obj.functional_point, obj.function_direction,
+                         max_rounds=max_rounds, max_boxes=max_boxes)
+    seconds = time.perf_counter() - t0
+    reachable = outcomes = None
+    if reach_map is not None:
+        reachable = int(reach_map.reachable[keep].sum())
+        counts = np.bincount(reach_map.outcome[keep][cert.possible], minlength=len(REACH_OUTCOMES))
+        outcomes = {name: int(c) for name, c in zip(REACH_OUTCOMES, counts, strict=True) if c}
+    return PairCertificate(obj_name, hand_name, finger, len(keep), int(cert.impossible.sum()),
+                           int(cert.possible.sum()), int(cert.undecided.sum()), reachable, outcomes, seconds)
+
+
+def _outcome_text(row: PairCertificate) -> str:
+    if row.outcomes is None:
+        return "the stage reaches no point (it stops with an error)"
+    return ", ".join(f"{name} {count}" for name, count in row.outcomes.items()) or "-"
+
+
+def markdown(rows: Sequence[PairCertificate], every: int, overrides: Sequence[str]) -> list[str]:
+    """The certificate table, with what its columns mean."""
+    command = " ".join(["python -m pipeline.reach_certificate", *([f"--every {every}"] if every > 1 else []),
+                        *overrides])
+    lines = [
+        "# Reach certificate", "",
+        f"`{command}`: per object and hand, the approach points "
+        f"({'all' if every == 1 else f'every {every}th'} of the sample stage's) "
+        "that no configuration of the functional finger, palm roll, pad offset or meeting point can serve "
+        "within the reach tolerances (impossible: a proof, collisions ignored), those a configuration "
+        "serves (possible: a witness, collisions and the off-part test ignored), those left undecided, "
+        "the stage's reachable points, and the stage's best-trial outcome at the possible points.", "",
+        "| object | hand | finger | points | impossible | possible | undecided | stage reachable "
+        "| stage's best trial at the possible points | s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r.note:
+            lines.append(f"| {r.object} | {r.hand} | - | - | - | - | - | - | {r.note} | - |")
+            continue
+        reach = "0" if r.reachable is None else str(r.reachable)
+        lines.append(f"| {r.object} | {r.hand} | {r.finger} | {r.points} | {r.impossible} | {r.possible} | "
+                     f"{r.undecided} | {reach} | {_outcome_text(r)} | {r.seconds:.1f} |")
+    return lines
+
+
+def write_csv(rows: Sequence[PairCertificate], path: Path) -> None:
+    """One row per pair; outcomes as ``outcome_<name>`` columns (empty without a stage result)."""
+    fields = ["object", "hand", "finger", "points", "impossible", "possible", "undecided", "reachable",
+              *(f"outcome_{n}" for n in REACH_OUTCOMES), "seconds", "note"]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            row = {k: getattr(r, k) for k in ("object", "hand", "finger", "points", "impossible", "possible",
+                                              "undecided", "reachable", "note")}
+            row["seconds"] = round(r.seconds, 2)
+            for n in REACH_OUTCOMES:
+                row[f"outcome_{n}"] = "" if r.outcomes is None else r.outcomes.get(n, 0)
+            w.writerow(row)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _Parser(prog="python -m pipeline.reach_certificate", description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
+    parser.add_argument("--hands", nargs="+", default=list(HANDS), help="hands (default: shadow barrett)")
+    parser.add_argument("--every", type=_positive(int), default=1, help="certify every N-th approach point")
+    parser.add_argument("--max-rounds", type=_positive(int), default=60, help="branch-and-bound splitting rounds")
+    parser.add_argument("--max-boxes", type=_positive(int), default=400_000,
+                        help="most live boxes per batch of points (beyond it they stay undecided)")
+    parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "reach_certificate",
+                        help="output folder")
+    parser.add_argument("overrides", nargs="*", help="config overrides for every pair (key=value)")
+    args = parser.parse_args(argv)
+    objects = args.objects or [o for o in available_options("object") if o != "custom"]
+    for group, values in (("object", objects), ("hand", args.hands)):
+        for v in values:
+            if v not in available_options(group):
+                parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
+    try:
+        from pipeline.__main__ import check_overrides
+        from pipeline.stage_graph import STAGES
+
+        first = [f"+object={objects[0]}", f"+hand={args.hands[0]}", *args.overrides]
+        check_overrides(first)
+        cfg = compose(first)
+        for stage in ("sample", "reach"):
+            STAGES[stage].validate(cfg)
+    except UserInputError as exc:
+        parser.error(str(exc).splitlines()[0])
+    rows = []
+    for obj in objects:
+        for hand in args.hands:
+            row = certify_pair(obj, hand, args.every, args.overrides, args.max_rounds, args.max_boxes)
+            rows.append(row)
+            print(f"{obj:12s} {hand:8s} " + (row.note or (
+                f"{row.impossible} impossible, {row.possible} possible, {row.undecided} undecided of {row.points}; "
+                f"stage reachable {row.reachable if row.reachable is not None else 0} ({row.seconds:.1f} s)")),
+                flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    text = "\n".join(markdown(rows, args.every, args.overrides)) + "\n"
+    (args.out / "reach_certificate.md").write_text(text)
+    write_csv(rows, args.out / "reach_certificate.csv")
+    print(text)
+    print(f"wrote {args.out / 'reach_certificate.md'}, {args.out / 'reach_certificate.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
