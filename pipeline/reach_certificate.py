@@ -217,8 +217,8 @@ def certify_reach(
         params: the reach stage's tolerances (position, angle, meeting radius).
         points, normals: approach points and outward normals, metres, object frame.
         target, direction: the functional point (3,) and the function direction t (3,), object frame.
-        max_rounds: most splitting rounds. max_boxes: most live boxes of one chunk of points (beyond it,
-            the chunk's undecided points stay undecided). chunk: approach points searched together.
+        max_rounds: most splitting rounds. max_boxes: most live boxes of one chunk of points (beyond it, the
+            points with the most boxes are given up as undecided). chunk: approach points searched together.
     """
     hand = chain.hand
     dt = hand.dtype
@@ -337,7 +337,19 @@ def certify_reach(
             open_point &= still
             owner, box_lo, box_hi = owner[alive], box_lo[alive], box_hi[alive]
             half, weight_p = half[alive], weight_p[alive]
-            if len(owner) == 0 or rnd == max_rounds or 2 * len(owner) > max_boxes:
+            if 2 * len(owner) > max_boxes:
+                # Over budget: give up the points with the most boxes (undecided) so the others go on.
+                counts = torch.bincount(owner, minlength=N)
+                order = torch.argsort(counts, descending=True)
+                total, give_up = len(owner), torch.zeros(N, dtype=torch.bool)
+                for i in order.tolist():
+                    if 2 * total <= max_boxes:
+                        break
+                    give_up[i], total = True, total - int(counts[i])
+                open_point &= ~give_up
+                keep = ~give_up[owner]
+                owner, box_lo, box_hi, half, weight_p = (x[keep] for x in (owner, box_lo, box_hi, half, weight_p))
+            if len(owner) == 0 or rnd == max_rounds:
                 break
             # Split each box in two along the dimension that widens its tolerances the most.
             share = half * (weight_p / tol_p + weight_a / max(tol_a, 1e-12))
