@@ -499,6 +499,16 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def chosen_objects(parser: argparse.ArgumentParser, objects: Sequence[str] | None, hands: Sequence[str]) -> list[str]:
+    """The objects asked for (None: every shipped object); an unknown object or hand is a one-line parser error."""
+    chosen = list(objects) if objects else [o for o in available_options("object") if o != "custom"]
+    for group, values in (("object", chosen), ("hand", hands)):
+        for v in values:
+            if v not in available_options(group):
+                parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
+    return chosen
+
+
 def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts: int,
                          overrides: Sequence[str]) -> None:
     """Compose one pair's config and validate the plan and simulate settings, so that a bad override stops
@@ -537,11 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--rollouts needs the simulation: drop --no-simulate")
     if args.readme is not None and args.rollouts is None:
         parser.error("--readme needs --rollouts DIR")
-    objects = args.objects or [o for o in available_options("object") if o != "custom"]
-    for group, values in (("object", objects), ("hand", args.hands)):
-        for v in values:
-            if v not in available_options(group):
-                parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
+    objects = chosen_objects(parser, args.objects, args.hands)
     try:
         if args.readme is not None:
             put_between_markers(args.readme.read_text(), "")

@@ -55,6 +55,8 @@ from __future__ import annotations
 
 import csv
 import math
+import os
+import platform
 import sys
 import time
 from collections.abc import Sequence
@@ -64,8 +66,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.config import PROJECT_ROOT, available_options, compose
-from pipeline.consistency import HANDS, _Parser, _positive
+from pipeline.config import PROJECT_ROOT, compose
+from pipeline.consistency import HANDS, _Parser, _positive, chosen_objects
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
@@ -450,7 +452,9 @@ def markdown(rows: Sequence[PairCertificate], every: int, overrides: Sequence[st
         "that no configuration of the functional finger, palm roll, pad offset or meeting point can serve "
         "within the reach tolerances (impossible: a proof, collisions ignored), those a configuration "
         "serves (possible: a witness, collisions and the off-part test ignored), those left undecided, "
-        "the stage's reachable points, and the stage's best-trial outcome at the possible points.", "",
+        "the stage's reachable points, and the stage's best-trial outcome at the possible points; s: the "
+        f"certificate's seconds (measured {time.strftime('%Y-%m-%d')} on {platform.node()}, "
+        f"{os.cpu_count()} CPUs).", "",
         "| object | hand | finger | points | impossible | possible | undecided | stage reachable "
         "| stage's best trial at the possible points | s |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -488,16 +492,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--every", type=_positive(int), default=1, help="certify every N-th approach point")
     parser.add_argument("--max-rounds", type=_positive(int), default=60, help="branch-and-bound splitting rounds")
     parser.add_argument("--max-boxes", type=_positive(int), default=400_000,
-                        help="most live boxes per batch of points (beyond it they stay undecided)")
+                        help="most live boxes per batch of points (beyond it the points with the most are undecided)")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "reach_certificate",
                         help="output folder")
     parser.add_argument("overrides", nargs="*", help="config overrides for every pair (key=value)")
     args = parser.parse_args(argv)
-    objects = args.objects or [o for o in available_options("object") if o != "custom"]
-    for group, values in (("object", objects), ("hand", args.hands)):
-        for v in values:
-            if v not in available_options(group):
-                parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
+    objects = chosen_objects(parser, args.objects, args.hands)
     try:
         from pipeline.__main__ import check_overrides
         from pipeline.stage_graph import STAGES
