@@ -13,7 +13,7 @@ from pipeline.config import compose
 from stages import reach, sample
 from stages.errors import StageInputError
 from stages.hand_model import HandModel
-from stages.object_geometry import signed_distance
+from stages.object_geometry import SDFGrid, signed_distance
 from stages.object_model import load_object
 
 PARAMS = reach.ReachParams(trials=16)
@@ -414,7 +414,8 @@ def _outcomes(out, mask: np.ndarray) -> str:
 
 @pytest.mark.parametrize(
     ("obj_name", "hand_name", "every"),
-    [("drill", "shadow", 1), ("remote", "barrett", 1), ("spray", "barrett", 1), ("remote_slim", "shadow", 5)],
+    [("drill", "shadow", 1), ("aerosol", "shadow", 1), ("remote", "barrett", 1), ("spray", "barrett", 1),
+     ("remote_slim", "shadow", 5)],
 )
 def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     obj_name: str, hand_name: str, every: int
@@ -422,13 +423,17 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     """Soundness against the independent certificate (branch and bound over the finger's DOF, pad and meeting
     offsets, the roll in closed form): no point the stage calls reachable is one proven impossible, and every
     witness re-checks with plain forward kinematics at its roll (pad within 3 mm of a meeting point inside the
-    1 cm disc, within 25 degrees of t, DOF within limits).
+    1 cm disc, within 25 degrees of t, DOF within limits). A witness whose palm and finger do not penetrate the
+    object and whose meeting point lies on the functional part (the stage's own tests of both) is a solution:
+    at points the stage calls unreachable, those are solutions it missed, at most 5 % of such points (issue #3's
+    bound for a brute-force reference).
 
     Measured 2026-12-21 (default sample and reach; the test prints the counts): of the 73 approach points on
     the drill's grip behind the trigger (z 6.5-17.5 cm, 5 mm or more behind the trigger face along t), the
     Shadow index provably serves none of 58, whatever the solver, collisions ignored; a witness serves 14 (the
     stage reaches 2, and collides at 9). The Barrett's f1 serves at most 13 of the remote's 500 points (the
-    stage reaches 3). The Shadow thumb on the slim remote (4 DOF) is certified on every 5th point."""
+    stage reaches 3). The Shadow thumb on the slim remote (4 DOF) is certified on every 5th point. Solutions
+    missed: 2 of the drill's 474 unreachable points, 13 of the aerosol's 430."""
     from pipeline.reach_certificate import palm_rotation
 
     obj, hand, chain, params, samples, out, cert, keep = _certified(obj_name, hand_name, every)
@@ -459,6 +464,20 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     error = torch.linalg.norm(pos - torch.as_tensor(obj.functional_point) - offset, dim=-1)
     assert float(error.max()) <= params.position_tolerance
     assert float(torch.arccos((normal @ t).clamp(-1, 1)).max()) <= math.radians(params.angle_tolerance_deg)
+    # Witnesses that are solutions by the stage's own collision and part tests.
+    T = torch.eye(4, dtype=torch.float64).repeat(len(ok), 1, 1)
+    T[:, :3, :3], T[:, :3, 3] = R, contact - R @ hand.palm_point
+    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, dtype=torch.float64)
+    free = reach.penetration_depth(chain, dofs, T, sdf) <= params.penetration_tolerance
+    free &= reach.on_functional_part(torch.as_tensor(obj.functional_point) + offset, samples, sdf,
+                                     params.position_tolerance)
+    solved = np.zeros(len(keep), dtype=bool)
+    solved[ok] = free.numpy()
+    unreachable = keep & ~out.reachable
+    missed = int((solved & unreachable).sum())
+    print(f"{obj_name}/{hand_name}: {int(solved.sum())} witnesses are solutions; the stage misses {missed} of its "
+          f"{int(unreachable.sum())} unreachable points")
+    assert missed <= 0.05 * unreachable.sum()
     if obj_name == "remote":
         assert (~cert.impossible).sum() <= 20  # the Barrett's f1 serves few palm placements on the flat remote
     if obj_name == "drill":
