@@ -180,6 +180,43 @@ class ChainRates:
         return reach @ self.coupling
 
 
+def witness_poses(hand: HandModel, cert: ReachCertificate, points: np.ndarray, normals: np.ndarray) -> torch.Tensor:
+    """Palm poses (W, 4, 4), object frame, of the witnesses (``cert.possible``) at approach points (N, 3) with
+    outward normals (N, 3): the palm's contact point at p + standoff n, its approach axis along -n, the
+    witness's roll."""
+    ok = np.nonzero(cert.possible)[0]
+    n = torch.as_tensor(normals[ok], dtype=hand.dtype)
+    n = n / torch.linalg.norm(n, dim=-1, keepdim=True)
+    R = palm_rotation(hand.palm_approach, n, torch.as_tensor(cert.roll[ok], dtype=hand.dtype))
+    T = torch.eye(4, dtype=hand.dtype).repeat(len(ok), 1, 1)
+    T[:, :3, :3] = R
+    T[:, :3, 3] = torch.as_tensor(points[ok], dtype=hand.dtype) + hand.meta.palm.standoff * n - R @ hand.palm_point
+    return T
+
+
+def witness_solutions(chain: FingerChain, cert: ReachCertificate, samples: ApproachSamples, rows: np.ndarray,
+                      functional_point: np.ndarray, params: ReachParams) -> np.ndarray:
+    """(N,) bool per certified point (``rows`` of ``samples``): its witness is a solution by the reach
+    stage's own tests, its palm and finger within the penetration tolerance and its meeting point on the
+    functional part."""
+    from stages.object_geometry import SDFGrid
+    from stages.reach import on_functional_part, penetration_depth
+
+    hand = chain.hand
+    ok = np.nonzero(cert.possible)[0]
+    out = np.zeros(len(rows), dtype=bool)
+    if len(ok) == 0:
+        return out
+    T = witness_poses(hand, cert, samples.points[rows], samples.normals[rows])
+    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, dtype=hand.dtype)
+    dofs = torch.as_tensor(cert.dofs[ok], dtype=hand.dtype)
+    free = penetration_depth(chain, dofs, T, sdf) <= params.penetration_tolerance
+    meet = torch.as_tensor(functional_point + cert.meeting_offset[ok], dtype=hand.dtype)
+    free &= on_functional_part(meet, samples, sdf, params.position_tolerance)
+    out[ok] = free.cpu().numpy()
+    return out
+
+
 def chain_rates(chain: FingerChain) -> ChainRates:
     """The :class:`ChainRates` of the functional finger's chain."""
     hand = chain.hand
@@ -377,7 +414,9 @@ class PairCertificate:
     Attributes:
         object, hand, finger: config names and the functional finger.
         points: approach points certified. impossible, possible, undecided: their counts.
+        solutions: possible points whose witness passes the stage's collision and part tests.
         reachable: of them, the stage's reachable points (None: the stage found none at all and stopped).
+        missed: solutions at points the stage calls unreachable (None without a stage result).
         outcomes: the stage's best-trial outcome counts at the possible points ({} without a stage result).
         seconds: the certificate's wall time. note: why a pair has no certificate ('' otherwise).
     """
@@ -389,7 +428,9 @@ class PairCertificate:
     impossible: int = 0
     possible: int = 0
     undecided: int = 0
+    solutions: int = 0
     reachable: int | None = None
+    missed: int | None = None
     outcomes: dict[str, int] | None = None
     seconds: float = 0.0
     note: str = ""
@@ -422,17 +463,20 @@ def certify_pair(obj_name: str, hand_name: str, every: int, overrides: Sequence[
         samples, reach_map = run("sample")["sample"], None
     keep = np.arange(0, len(samples.points), every)
     t0 = time.perf_counter()
-    cert = certify_reach(FingerChain(hand, finger), ReachParams.from_config(cfg["reach"]), samples.points[keep],
-                         samples.normals[keep], obj.functional_point, obj.function_direction,
-                         max_rounds=max_rounds, max_boxes=max_boxes)
+    chain, params = FingerChain(hand, finger), ReachParams.from_config(cfg["reach"])
+    cert = certify_reach(chain, params, samples.points[keep], samples.normals[keep], obj.functional_point,
+                         obj.function_direction, max_rounds=max_rounds, max_boxes=max_boxes)
+    solved = witness_solutions(chain, cert, samples, keep, obj.functional_point, params)
     seconds = time.perf_counter() - t0
-    reachable = outcomes = None
+    reachable = missed = outcomes = None
     if reach_map is not None:
-        reachable = int(reach_map.reachable[keep].sum())
+        reached = reach_map.reachable[keep]
+        reachable, missed = int(reached.sum()), int((solved & ~reached).sum())
         counts = np.bincount(reach_map.outcome[keep][cert.possible], minlength=len(REACH_OUTCOMES))
         outcomes = {name: int(c) for name, c in zip(REACH_OUTCOMES, counts, strict=True) if c}
     return PairCertificate(obj_name, hand_name, finger, len(keep), int(cert.impossible.sum()),
-                           int(cert.possible.sum()), int(cert.undecided.sum()), reachable, outcomes, seconds)
+                           int(cert.possible.sum()), int(cert.undecided.sum()), int(solved.sum()), reachable,
+                           missed, outcomes, seconds)
 
 
 def _outcome_text(row: PairCertificate) -> str:
@@ -451,34 +495,37 @@ def markdown(rows: Sequence[PairCertificate], every: int, overrides: Sequence[st
         f"({'all' if every == 1 else f'every {every}th'} of the sample stage's) "
         "that no configuration of the functional finger, palm roll, pad offset or meeting point can serve "
         "within the reach tolerances (impossible: a proof, collisions ignored), those a configuration "
-        "serves (possible: a witness, collisions and the off-part test ignored), those left undecided, "
-        "the stage's reachable points, and the stage's best-trial outcome at the possible points; s: the "
+        "serves (possible: a witness, collisions and the off-part test ignored), those whose witness is a "
+        "solution (no penetration, meeting point on the part: the stage's own tests), those left undecided, "
+        "the stage's reachable points, the solutions at points the stage calls unreachable (missed), and the "
+        "stage's best-trial outcome at the possible points; s: the "
         f"certificate's seconds (measured {time.strftime('%Y-%m-%d')} on {platform.node()}, "
         f"{os.cpu_count()} CPUs).", "",
-        "| object | hand | finger | points | impossible | possible | undecided | stage reachable "
-        "| stage's best trial at the possible points | s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| object | hand | finger | points | impossible | possible | solutions | undecided | stage reachable "
+        "| missed | stage's best trial at the possible points | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if r.note:
-            lines.append(f"| {r.object} | {r.hand} | - | - | - | - | - | - | {r.note} | - |")
+            lines.append(f"| {r.object} | {r.hand} | - | - | - | - | - | - | - | - | {r.note} | - |")
             continue
         reach = "0" if r.reachable is None else str(r.reachable)
+        missed = "-" if r.missed is None else str(r.missed)
         lines.append(f"| {r.object} | {r.hand} | {r.finger} | {r.points} | {r.impossible} | {r.possible} | "
-                     f"{r.undecided} | {reach} | {_outcome_text(r)} | {r.seconds:.1f} |")
+                     f"{r.solutions} | {r.undecided} | {reach} | {missed} | {_outcome_text(r)} | {r.seconds:.1f} |")
     return lines
 
 
 def write_csv(rows: Sequence[PairCertificate], path: Path) -> None:
     """One row per pair; outcomes as ``outcome_<name>`` columns (empty without a stage result)."""
-    fields = ["object", "hand", "finger", "points", "impossible", "possible", "undecided", "reachable",
-              *(f"outcome_{n}" for n in REACH_OUTCOMES), "seconds", "note"]
+    fields = ["object", "hand", "finger", "points", "impossible", "possible", "solutions", "undecided", "reachable",
+              "missed", *(f"outcome_{n}" for n in REACH_OUTCOMES), "seconds", "note"]
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         for r in rows:
             row = {k: getattr(r, k) for k in ("object", "hand", "finger", "points", "impossible", "possible",
-                                              "undecided", "reachable", "note")}
+                                              "solutions", "undecided", "reachable", "missed", "note")}
             row["seconds"] = round(r.seconds, 2)
             for n in REACH_OUTCOMES:
                 row[f"outcome_{n}"] = "" if r.outcomes is None else r.outcomes.get(n, 0)
@@ -515,8 +562,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             row = certify_pair(obj, hand, args.every, args.overrides, args.max_rounds, args.max_boxes)
             rows.append(row)
             print(f"{obj:12s} {hand:8s} " + (row.note or (
-                f"{row.impossible} impossible, {row.possible} possible, {row.undecided} undecided of {row.points}; "
-                f"stage reachable {row.reachable if row.reachable is not None else 0} ({row.seconds:.1f} s)")),
+                f"{row.impossible} impossible, {row.possible} possible ({row.solutions} solutions), {row.undecided} "
+                f"undecided of {row.points}; stage reachable {row.reachable if row.reachable is not None else 0}, "
+                f"missed {'-' if row.missed is None else row.missed} ({row.seconds:.1f} s)")),
                 flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     text = "\n".join(markdown(rows, args.every, args.overrides)) + "\n"

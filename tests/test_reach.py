@@ -13,7 +13,7 @@ from pipeline.config import compose
 from stages import reach, sample
 from stages.errors import StageInputError
 from stages.hand_model import HandModel
-from stages.object_geometry import SDFGrid, signed_distance
+from stages.object_geometry import signed_distance
 from stages.object_model import load_object
 
 PARAMS = reach.ReachParams(trials=16)
@@ -434,7 +434,7 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     stage reaches 2, and collides at 9). The Barrett's f1 serves at most 13 of the remote's 500 points (the
     stage reaches 3). The Shadow thumb on the slim remote (4 DOF) is certified on every 5th point. Solutions
     missed: 2 of the drill's 474 unreachable points, 13 of the aerosol's 430."""
-    from pipeline.reach_certificate import palm_rotation
+    from pipeline.reach_certificate import palm_rotation, witness_poses, witness_solutions
 
     obj, hand, chain, params, samples, out, cert, keep = _certified(obj_name, hand_name, every)
     print(f"{obj_name}/{hand_name}: {int(cert.impossible[keep].sum())} impossible, {int(cert.possible[keep].sum())} "
@@ -465,14 +465,10 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     assert float(error.max()) <= params.position_tolerance
     assert float(torch.arccos((normal @ t).clamp(-1, 1)).max()) <= math.radians(params.angle_tolerance_deg)
     # Witnesses that are solutions by the stage's own collision and part tests.
-    T = torch.eye(4, dtype=torch.float64).repeat(len(ok), 1, 1)
-    T[:, :3, :3], T[:, :3, 3] = R, contact - R @ hand.palm_point
-    sdf = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing, dtype=torch.float64)
-    free = reach.penetration_depth(chain, dofs, T, sdf) <= params.penetration_tolerance
-    free &= reach.on_functional_part(torch.as_tensor(obj.functional_point) + offset, samples, sdf,
-                                     params.position_tolerance)
-    solved = np.zeros(len(keep), dtype=bool)
-    solved[ok] = free.numpy()
+    T = witness_poses(hand, cert, samples.points, samples.normals)
+    assert torch.allclose(T[:, :3, :3], R) and torch.allclose(T[:, :3, 3] + R @ hand.palm_point, contact)
+    solved = witness_solutions(chain, cert, samples, np.arange(len(keep)), obj.functional_point, params)
+    assert not np.any(solved & ~cert.possible)
     unreachable = keep & ~out.reachable
     missed = int((solved & unreachable).sum())
     print(f"{obj_name}/{hand_name}: {int(solved.sum())} witnesses are solutions; the stage misses {missed} of its "

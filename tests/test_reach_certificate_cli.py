@@ -23,8 +23,11 @@ def test_cli_certifies_pairs_and_says_when_the_stage_reaches_nothing(tmp_path: P
     aerosol, remote = rows
     # The Barrett reaches the aerosol's nozzle from no palm placement: no stage result, said so.
     assert aerosol["reachable"] == "" and aerosol["outcome_reachable"] == ""
-    # The remote's few placements: the stage's reachable points are certified possible or undecided.
+    # The remote's few placements: the stage's reachable points are certified possible or undecided, and
+    # solutions are witnesses that pass the stage's tests; without a stage result nothing is "missed".
     assert int(remote["reachable"]) <= int(remote["possible"]) + int(remote["undecided"])
+    assert int(remote["solutions"]) <= int(remote["possible"]) and int(remote["missed"]) <= int(remote["solutions"])
+    assert aerosol["missed"] == ""
     assert int(remote["impossible"]) >= 20
     text = (out / "reach_certificate.md").read_text()
     assert "| aerosol | barrett | f1 | 25 |" in text and "the stage reaches no point" in text
