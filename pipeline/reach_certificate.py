@@ -498,7 +498,8 @@ def markdown(rows: Sequence[PairCertificate], every: int, overrides: Sequence[st
         "serves (possible: a witness, collisions and the off-part test ignored), those whose witness is a "
         "solution (no penetration, meeting point on the part: the stage's own tests), those left undecided, "
         "the stage's reachable points, the solutions at points the stage calls unreachable (missed), and the "
-        "stage's best-trial outcome at the possible points; s: the "
+        "stage's best-trial outcome at the possible points. One witness per point is checked, so solutions and "
+        "missed are lower bounds. s: the "
         f"certificate's seconds (measured {time.strftime('%Y-%m-%d')} on {platform.node()}, "
         f"{os.cpu_count()} CPUs).", "",
         "| object | hand | finger | points | impossible | possible | solutions | undecided | stage reachable "
