@@ -71,8 +71,17 @@ from pipeline.consistency import HANDS, _Parser, _positive, chosen_objects
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
+from stages.object_geometry import SDFGrid
 from stages.object_model import load_object
-from stages.reach import FingerChain, ReachEnvelope, ReachParams, disc_basis, resolve_functional_finger
+from stages.reach import (
+    FingerChain,
+    ReachEnvelope,
+    ReachParams,
+    disc_basis,
+    on_functional_part,
+    penetration_depth,
+    resolve_functional_finger,
+)
 
 #: Boxes per DOF range at the start (the pad and meeting offsets start as one box each).
 START_SPLITS = 4
@@ -102,6 +111,7 @@ class ReachCertificate:
 
     @property
     def undecided(self) -> np.ndarray:
+        """(N,) bool: neither proven impossible nor served (the budget ran out)."""
         return ~(self.impossible | self.possible)
 
 
@@ -199,9 +209,6 @@ def witness_solutions(chain: FingerChain, cert: ReachCertificate, samples: Appro
     """(N,) bool per certified point (``rows`` of ``samples``): its witness is a solution by the reach
     stage's own tests, its palm and finger within the penetration tolerance and its meeting point on the
     functional part."""
-    from stages.object_geometry import SDFGrid
-    from stages.reach import on_functional_part, penetration_depth
-
     hand = chain.hand
     ok = np.nonzero(cert.possible)[0]
     out = np.zeros(len(rows), dtype=bool)

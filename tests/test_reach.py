@@ -332,11 +332,10 @@ def test_certificate_rates_bound_the_pad_motion(hand_name: str, finger: str) -> 
     half = 0.3 * torch.rand(n, F, generator=g, dtype=torch.float64) ** 2
     centre = chain.lower + half + (width - 2 * half).clamp_min(0) * torch.rand(n, F, generator=g, dtype=torch.float64)
     half_s = 0.5 * (chain.span_hi - chain.span_lo) * torch.rand(n, generator=g, dtype=torch.float64)
-    s0 = 0.5 * (chain.span_lo + chain.span_hi) + 0 * half_s
+    s0 = torch.full_like(half_s, 0.5 * (chain.span_lo + chain.span_hi))
     da = half * (2 * torch.rand(n, F, generator=g, dtype=torch.float64) - 1)
     ds = half_s * (2 * torch.rand(n, generator=g, dtype=torch.float64) - 1)
-    q0 = chain.joint_values(centre)
-    R, p, axes = chain.hand.tree.forward_body(q0, chain.pad_body)
+    _, _, axes = chain.hand.tree.forward_body(chain.joint_values(centre), chain.pad_body)
     p0 = chain.pad(centre, s0)
     anchors = torch.stack([axes[j][1] for j in chain.joints], dim=-2)
     local = rates.local(torch.linalg.norm(p0.position.unsqueeze(-2) - anchors, dim=-1), half, half_s)
