@@ -504,6 +504,9 @@ def chosen_objects(parser: argparse.ArgumentParser, objects: Sequence[str] | Non
     chosen = list(objects) if objects else [o for o in available_options("object") if o != "custom"]
     for group, values in (("object", chosen), ("hand", hands)):
         for v in values:
+            if "=" in v:  # --objects/--hands take every following word: an override caught among them
+                parser.error(f"{v!r} given as {group}: config overrides go before --objects and --hands, "
+                             "or after --")
             if v not in available_options(group):
                 parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
     return chosen

@@ -553,6 +553,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", help="config overrides for every pair (key=value)")
     args = parser.parse_args(argv)
     objects = chosen_objects(parser, args.objects, args.hands)
+    for override in args.overrides:
+        if override.startswith("-"):
+            parser.error(f"{override!r} given as a config override: expected key=value")
     try:
         from pipeline.__main__ import check_overrides
         from pipeline.stage_graph import STAGES

@@ -39,7 +39,9 @@ def test_cli_certifies_pairs_and_says_when_the_stage_reaches_nothing(tmp_path: P
     ("argv", "message"),
     [(["--every", "0"], "'0': expected a positive number"),
      (["--objects", "kettle"], "unknown object 'kettle'"),
-     (["reach.trials=0"], "reach.trials")],
+     (["reach.trials=0"], "reach.trials"),
+     (["--objects", "drill", "reach.trials=8"], "'reach.trials=8' given as object: config overrides go before"),
+     (["--objects", "drill", "--", "--help"], "'--help' given as a config override: expected key=value")],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, capsys, argv: list[str], message: str) -> None:
     out = tmp_path / "cert"
