@@ -376,8 +376,10 @@ def test_certificate_serves_forward_kinematics_poses_and_excludes_far_targets(ha
 
 
 def _certified(obj_name: str, hand_name: str, every: int = 1) -> tuple:
-    """The default sample and reach of a pair, and the certificate of every ``every``-th approach point
-    (the others are left undecided)."""
+    """The default sample and reach of a pair, and the certificate of every ``every``-th approach point.
+
+    Returns the object, hand, chain, reach params, the samples, the certified points' indices, the stage's
+    reachable flags and outcomes at them, and the certificate (its rows: those points)."""
     from pipeline.reach_certificate import certify_reach
 
     cfg = compose([f"+object={obj_name}", f"+hand={hand_name}"])
@@ -388,26 +390,17 @@ def _certified(obj_name: str, hand_name: str, every: int = 1) -> tuple:
     finger = reach.resolve_functional_finger(hand, obj)
     chain = reach.FingerChain(hand, finger)
     out = reach.run(params, samples, obj, hand, finger, seed=0)
-    keep = np.zeros(len(samples.points), dtype=bool)
-    keep[::every] = True
-    part = certify_reach(chain, params, samples.points[keep], samples.normals[keep], obj.functional_point,
+    rows = np.arange(0, len(samples.points), every)
+    cert = certify_reach(chain, params, samples.points[rows], samples.normals[rows], obj.functional_point,
                          obj.function_direction)
-    cert = dataclasses.replace(
-        part,
-        **{name: np.full((len(keep), *getattr(part, name).shape[1:]), fill, getattr(part, name).dtype)
-           for name, fill in [("impossible", False), ("possible", False), ("dofs", np.nan), ("pad_offset", np.nan),
-                              ("meeting_offset", np.nan), ("roll", np.nan)]},
-    )
-    for name in ("impossible", "possible", "dofs", "pad_offset", "meeting_offset", "roll"):
-        getattr(cert, name)[keep] = getattr(part, name)
-    return obj, hand, chain, params, samples, out, cert, keep
+    return obj, hand, chain, params, samples, rows, out.reachable[rows], out.outcome[rows], cert
 
 
-def _outcomes(out, mask: np.ndarray) -> str:
-    """The stage's best-trial outcomes at the points ``mask``, in words."""
+def _outcomes(outcome: np.ndarray, mask: np.ndarray) -> str:
+    """The stage's best-trial outcomes (N,) at the points ``mask`` (N,), in words."""
     from stages.artifacts import REACH_OUTCOMES
 
-    counts = np.bincount(out.outcome[mask], minlength=len(REACH_OUTCOMES))
+    counts = np.bincount(outcome[mask], minlength=len(REACH_OUTCOMES))
     return ", ".join(f"{c} {n}" for n, c in zip(REACH_OUTCOMES, counts.tolist(), strict=True) if c)
 
 
@@ -435,17 +428,17 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     missed: 2 of the drill's 474 unreachable points, 13 of the aerosol's 430."""
     from pipeline.reach_certificate import palm_rotation, witness_poses, witness_solutions
 
-    obj, hand, chain, params, samples, out, cert, keep = _certified(obj_name, hand_name, every)
-    print(f"{obj_name}/{hand_name}: {int(cert.impossible[keep].sum())} impossible, {int(cert.possible[keep].sum())} "
-          f"possible, {int(cert.undecided[keep].sum())} undecided of {int(keep.sum())} points "
-          f"({cert.rounds} rounds); the stage reaches {int(out.reachable[keep].sum())}; "
-          f"its best trial at the possible points: {_outcomes(out, cert.possible & keep)}")
-    assert out.reachable.sum() > 0
-    assert (out.reachable & keep).sum() > 0 and not np.any(out.reachable & cert.impossible)
-    assert cert.impossible[keep].mean() > 0.3  # the certificate decides
+    obj, hand, chain, params, samples, rows, reachable, outcome, cert = _certified(obj_name, hand_name, every)
+    points, normals = samples.points[rows], samples.normals[rows]
+    print(f"{obj_name}/{hand_name}: {int(cert.impossible.sum())} impossible, {int(cert.possible.sum())} "
+          f"possible, {int(cert.undecided.sum())} undecided of {len(rows)} points "
+          f"({cert.rounds} rounds); the stage reaches {int(reachable.sum())}; "
+          f"its best trial at the possible points: {_outcomes(outcome, cert.possible)}")
+    assert reachable.sum() > 0 and not np.any(reachable & cert.impossible)
+    assert cert.impossible.mean() > 0.3  # the certificate decides
     # Every witness by plain forward kinematics: the palm on its approach point at the witness's roll.
     ok = np.nonzero(cert.possible)[0]
-    n = torch.as_tensor(samples.normals[ok])
+    n = torch.as_tensor(normals[ok])
     n = n / torch.linalg.norm(n, dim=-1, keepdim=True)
     R = palm_rotation(hand.palm_approach, n, torch.as_tensor(cert.roll[ok]))
     assert torch.allclose(R @ hand.palm_approach, -n, atol=1e-12)
@@ -453,7 +446,7 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     dofs = torch.as_tensor(cert.dofs[ok])
     assert bool(((dofs >= chain.lower) & (dofs <= chain.upper)).all())
     pad = chain.pad(dofs, torch.as_tensor(cert.pad_offset[ok]))
-    contact = torch.as_tensor(samples.points[ok]) + hand.meta.palm.standoff * n
+    contact = torch.as_tensor(points[ok]) + hand.meta.palm.standoff * n
     pos = contact + (R @ (pad.position - hand.palm_point).unsqueeze(-1)).squeeze(-1)
     normal = (R @ pad.normal.unsqueeze(-1)).squeeze(-1)
     offset = torch.as_tensor(cert.meeting_offset[ok])
@@ -464,11 +457,11 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     assert float(error.max()) <= params.position_tolerance
     assert float(torch.arccos((normal @ t).clamp(-1, 1)).max()) <= math.radians(params.angle_tolerance_deg)
     # Witnesses that are solutions by the stage's own collision and part tests.
-    T = witness_poses(hand, cert, samples.points, samples.normals)
+    T = witness_poses(hand, cert, points, normals)
     assert torch.allclose(T[:, :3, :3], R) and torch.allclose(T[:, :3, 3] + R @ hand.palm_point, contact)
-    solved = witness_solutions(chain, cert, samples, np.arange(len(keep)), obj.functional_point, params)
+    solved = witness_solutions(chain, cert, samples, rows, obj.functional_point, params)
     assert not np.any(solved & ~cert.possible)
-    unreachable = keep & ~out.reachable
+    unreachable = ~reachable
     missed = int((solved & unreachable).sum())
     print(f"{obj_name}/{hand_name}: {int(solved.sum())} witnesses are solutions; the stage misses {missed} of its "
           f"{int(unreachable.sum())} unreachable points")
@@ -476,8 +469,8 @@ def test_stage_reaches_only_certified_points_and_the_drill_grip_is_out_of_reach(
     if obj_name == "remote":
         assert (~cert.impossible).sum() <= 20  # the Barrett's f1 serves few palm placements on the flat remote
     if obj_name == "drill":
-        grip = _drill_grip(obj, samples.points)
+        grip = _drill_grip(obj, points)
         print(f"drill grip: {int((grip & cert.impossible).sum())} of {int(grip.sum())} points no configuration "
               f"serves, {int((grip & cert.possible).sum())} served by a witness, {int((grip & cert.undecided).sum())} "
-              f"undecided; the stage's best trial at the served ones: {_outcomes(out, grip & cert.possible)}")
+              f"undecided; the stage's best trial at the served ones: {_outcomes(outcome, grip & cert.possible)}")
         assert (grip & cert.impossible).sum() >= 0.7 * grip.sum()
