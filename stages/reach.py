@@ -679,7 +679,8 @@ def run(
         raise StageInputError(
             f"finger {finger!r} of {hand.name!r} reaches the functional point of {obj.name!r} from no palm "
             f"placement: reachable fraction 0 of {N} points x {K} trials ({why}); check the functional point "
-            "and finger, or raise reach.trials"
+            "and finger (python -m pipeline.reach_certificate tells whether any configuration can serve a point, "
+            "and so whether raising reach.trials can help)"
         )
     point_score = torch.where(reachable, score[rows, best], torch.zeros_like(score[rows, best])).cpu().numpy()
     p99 = float(np.quantile(point_score[reachable.cpu().numpy()], 0.99))

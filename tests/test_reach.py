@@ -163,7 +163,8 @@ def test_out_of_reach_functional_point_says_so(remote_case) -> None:
     obj, hand, samples, finger, _ = remote_case
     far = dataclasses.replace(obj, functional_point=obj.functional_point + np.array([0.0, 0.0, 0.5]))
     far_samples = dataclasses.replace(samples, object_hash=far.content_hash())
-    with pytest.raises(StageInputError, match="reachable fraction 0 of 200 points"):
+    # One line that names the tool telling the hand's geometry from too few trials.
+    with pytest.raises(StageInputError, match=r"^[^\n]*reachable fraction 0 of 200 points.*pipeline\.reach_certificate"):
         reach.run(PARAMS, far_samples, far, hand, finger, seed=0)
 
 
