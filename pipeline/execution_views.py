@@ -204,7 +204,9 @@ def _log_execution(rec: rr.RecordingStream, result: ExecutionResult, hand: HandM
     # The twin's figures.
     if len(result.twin_time):
         at = rr.TimeColumn(TIMELINE, duration=np.asarray(result.twin_time, dtype=np.float64))
-        for entity, values in (("twin/lift_m", result.twin_lift), ("twin/press_force_n", result.twin_press)):
+        series = [("twin/lift_m", result.twin_lift), ("twin/press_force_n", result.twin_press),
+                  ("twin/dropped_time_s", result.twin_dropped)]
+        for entity, values in series:
             rec.send_columns(entity, indexes=[at], columns=rr.Scalars.columns(scalars=np.asarray(values)))
 
     # The wrist: its path and its pose.

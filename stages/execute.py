@@ -564,11 +564,14 @@ class ExecutionResult:
         hand_name, object_name, object_hash, finger: what was executed.
         object_time: (O,) s; object_pose: (O, 4, 4) the tool's pose (``object_pose`` topic), robot world frame.
         twin_time: (K,) s of the status samples with twin figures; twin_lift: (K,) m the tool's lift;
-            twin_press: (K,) N, the largest push on the functional part along t since the previous status sample.
+            twin_press: (K,) N, the largest push on the functional part along t since the previous status sample;
+            twin_dropped: (K,) s of simulated time the twin has dropped so far, having fallen more than its
+            ``max_lag`` behind the wall clock (a loaded machine: the motion it simulates is then not the one
+            commanded, and its verdicts are less trustworthy).
     """
 
     STAGE: ClassVar[str] = "execute"
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     outcome: str
     reason: str
@@ -605,6 +608,7 @@ class ExecutionResult:
     twin_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
     twin_lift: np.ndarray = field(default_factory=lambda: np.zeros(0))
     twin_press: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_dropped: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> str:
         """One line: outcome, the phases' results, lift and press."""
@@ -615,8 +619,19 @@ class ExecutionResult:
                 f"; lifted {'yes' if self.lifted else 'no'} ({100 * self.lift_height:.1f} cm), pressed "
                 f"{'yes' if self.pressed else 'no'} ({self.press_force:.2f} N)"
             )
+        dropped = self.dropped_during_phases()
+        if dropped > 0:
+            verdict += f"; the twin fell behind the wall clock and dropped {dropped:.2f} s of simulated time"
         why = f" ({self.reason})" if self.reason else ""
         return f"{self.outcome}{why}: grasp {self.grasp_index}, " + ", ".join(done) + verdict
+
+    def dropped_during_phases(self) -> float:
+        """Seconds of simulated time the twin dropped from the first phase's start on (0 without a twin): what
+        it drops while starting up, before any command, changes no motion."""
+        if len(self.twin_dropped) == 0 or not np.isfinite(self.phase_start[0]):
+            return 0.0
+        before = self.twin_dropped[self.twin_time <= self.phase_start[0]]
+        return float(self.twin_dropped[-1] - (before[-1] if len(before) else 0.0))
 
     def log_lines(self) -> list[str]:
         """The command and state log as JSON lines (commands, then joint states; times s from the start)."""
@@ -1030,4 +1045,5 @@ def _result(
         twin_time=np.array([s.received - rec.t0 for s in twin], dtype=np.float64),
         twin_lift=np.array([s.number("object_lift_m") for s in twin], dtype=np.float64),
         twin_press=np.array([s.number(PRESS_KEY, s.number("press_force_n")) for s in twin], dtype=np.float64),
+        twin_dropped=np.array([s.number("dropped_time_s", 0.0) for s in twin], dtype=np.float64),
     )

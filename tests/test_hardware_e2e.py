@@ -121,10 +121,11 @@ def cylinder_grasp(
 
 def run_on_twin(
     hand_cfg: dict[str, Any], obj_cfg: dict[str, Any], T: np.ndarray, q: np.ndarray, cache: Path,
-    sim: SimResults | None = None, **params: Any
+    sim: SimResults | None = None, twin: tuple[str, ...] = (), **params: Any
 ) -> execute.ExecutionResult:
     """Execute the grasp ``T`` (4, 4), ``q`` (n,), or the rows ``T`` (G, 4, 4), ``q`` (G, n) with the simulate
-    stage's results ``sim`` of them, on a twin the execute stage starts; prints the phases."""
+    stage's results ``sim`` of them, on a twin the execute stage starts (``twin``: more of its overrides);
+    prints the phases."""
     hand = HandModel.load(hand_cfg["metadata"])
     obj = load_object(obj_cfg)
     finger = resolve_functional_finger(hand, obj, None)
@@ -136,7 +137,8 @@ def run_on_twin(
     fast = {"joint_speed": 2.8, "joint_acceleration": 28.0, "wrist_speed": 0.29, "wrist_acceleration": 1.9}
     params = {**fast, **params}
     result = execute.run(
-        execute.ExecuteParams(twin_overrides=(f"twin.cache_dir={cache}",), **params), compose_robot([])["hardware"],
+        execute.ExecuteParams(twin_overrides=(f"twin.cache_dir={cache}", *twin), **params),
+        compose_robot([])["hardware"],
         grasps, obj, hand, hand_cfg, obj_cfg, log=lines.append, sim=sim,
     )
     print(f"\n{obj.name} x {hand.name}: {time.monotonic() - t0:.1f} s\n" + "\n".join(lines) + "\n  " + result.summary())
@@ -191,6 +193,25 @@ def test_cylinder_power_grasp_is_lifted_and_pressed(
     t0, t1 = result.phase_start[i_act], result.phase_start[i_act + 1]
     during = (result.twin_time >= t0) & (result.twin_time < t1)
     assert during.sum() >= 2 and result.twin_press[during].max() == pytest.approx(result.press_force, abs=1e-9)
+    # The simulated time the twin dropped, by each status sample: never negative, never taken back.
+    assert len(result.twin_dropped) == len(result.twin_time) and result.twin_dropped[0] >= 0
+    assert np.all(np.diff(result.twin_dropped) >= 0)
+    assert 0 <= result.dropped_during_phases() <= result.twin_dropped[-1]
+    assert ("dropped" in result.summary()) == (result.dropped_during_phases() > 0)
+
+
+def test_a_twin_that_falls_behind_the_wall_clock_says_so(cache: Path, tmp_path: Path) -> None:
+    """A twin allowed to lag only 1 ms behind the wall clock, less than its 2 ms physics step, can hardly step at
+    all and drops nearly all the time: the result counts it and its summary says so, whatever became of the
+    grasp (the motion stalls, so the first phase times out)."""
+    hand_cfg = compose(["+hand=shadow"])["hand"]
+    hand = HandModel.load(hand_cfg["metadata"])
+    spec, T, q = cylinder_grasp(hand, "ff", 0.025, 0.02, "origin", tmp_path)
+    result = run_on_twin(hand_cfg, spec, T, q, cache, twin=("twin.max_lag=0.001",))
+    during = (result.twin_time >= result.phase_start[0]) & (result.twin_time <= result.twin_time[-1])
+    span = result.twin_time[during][-1] - result.phase_start[0]
+    assert result.dropped_during_phases() > 0.5 * span > 0.5
+    assert f"dropped {result.dropped_during_phases():.2f} s of simulated time" in result.summary()
 
 
 def read_rrd(path: Path) -> dict[str, Any]:
@@ -266,7 +287,7 @@ def test_execution_recording_holds_joints_phases_wrist_and_posed_hand(
     # The tool: its mesh (static) and its poses; the twin's figures; the summary.
     assert "/world/object/mesh:static" in tables
     assert tables["/world/object"].num_rows == len(result.object_time) > 10
-    assert tables["/twin/press_force_n"].num_rows == len(result.twin_time)
+    assert tables["/twin/press_force_n"].num_rows == tables["/twin/dropped_time_s"].num_rows == len(result.twin_time)
     assert result.outcome in tables["/summary:static"].column("TextLog:text").to_pylist()[0][0]
     # Another hand's result is refused in one line.
     barrett = HandModel.load(compose(["+hand=barrett"])["hand"]["metadata"])
