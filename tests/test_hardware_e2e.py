@@ -208,8 +208,7 @@ def test_a_twin_that_falls_behind_the_wall_clock_says_so(cache: Path, tmp_path: 
     hand = HandModel.load(hand_cfg["metadata"])
     spec, T, q = cylinder_grasp(hand, "ff", 0.025, 0.02, "origin", tmp_path)
     result = run_on_twin(hand_cfg, spec, T, q, cache, twin=("twin.max_lag=0.001",))
-    during = (result.twin_time >= result.phase_start[0]) & (result.twin_time <= result.twin_time[-1])
-    span = result.twin_time[during][-1] - result.phase_start[0]
+    span = result.twin_time[-1] - result.phase_start[0]  # wall seconds from the first phase to the last sample
     assert result.dropped_during_phases() > 0.5 * span > 0.5
     assert f"dropped {result.dropped_during_phases():.2f} s of simulated time" in result.summary()
 
