@@ -82,6 +82,10 @@ def cylinder_grasp(
 
     Returns the object spec (a mesh file in ``directory``; functional part = the 4 cm patch under the
     functional finger's pad, pressed along the pad's normal), T_object_palm (4, 4) and the joints (n,).
+
+    The cylinder is rubbery (friction 1.2). At 0.8 it spun 99-158 degrees in the hand when the twin's fixture let
+    go in 3 of 40 executions on 2026-12-21, and once its patch left the pad (pressed 0.00 N, lifted 5.2 cm); at
+    1.2 none of 40 turned more than 6.2 degrees during the lift.
     """
     R = palm_rotation(hand, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]))
     a_p = hand.palm_approach.numpy()
@@ -114,7 +118,7 @@ def cylinder_grasp(
         "functional_point": point.tolist(),
         "functional_finger": "index",
         "mass": 0.3,
-        "friction": 0.8,
+        "friction": 1.2,
     }
     return spec, T, q
 
