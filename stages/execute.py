@@ -611,7 +611,7 @@ class ExecutionResult:
     twin_dropped: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> str:
-        """One line: outcome, the phases' results, lift and press."""
+        """One line: outcome, the phases' results, lift and press, and the twin's dropped time if any."""
         done = [f"{n} {s}" for n, s in zip(self.phases, self.phase_status, strict=True) if s != "skipped"]
         verdict = ""
         if self.lifted is not None:
