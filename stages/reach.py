@@ -556,6 +556,7 @@ def interpolate_to_vertices(vertices: np.ndarray, points: np.ndarray, values: np
     return (w * values[idx]).sum(1) / w.sum(1)
 
 
+@torch.inference_mode()  # no gradients are taken: skip autograd's per-operation bookkeeping
 def run(
     params: ReachParams,
     samples: ApproachSamples,
