@@ -7,8 +7,8 @@ times one attempt (``attempts`` 1, ``extra_attempts`` 0, seed 0) both ways, inte
 ``--repeats`` times. The baseline calls the stage's body without inference mode, on one thread
 like the stage. It prints the median CPU seconds of each and their ratio, and checks that both
 give the same grasps bit for bit. It first prints this machine's cost of one small torch
-operation (a 3 x 3 batched product over 72 states), with and without inference mode. That
-figure says how much slower the planner will be on a given machine.
+operation (a product, a sum, a view and a selection of 72 states of 3 x 3), with and without
+inference mode. That figure says how much slower the planner will be on a given machine.
 
     python benchmarks/bench_plan_overhead.py [--pairs drill:shadow spray:barrett] [--repeats 5]
 """

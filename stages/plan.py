@@ -1347,7 +1347,8 @@ def run(
         ConfigError: bad energy weights.
     """
     # Inference mode skips autograd's per-operation bookkeeping (the planner takes no gradients):
-    # its rounds are bound by per-operation overhead, so this alone makes an attempt about 10 % faster.
+    # its rounds are bound by per-operation overhead, so this alone makes an attempt about 1.2 times
+    # faster, with the same grasps (benchmarks/bench_plan_overhead.py).
     with single_thread(), torch.inference_mode():
         return _run(params, samples, reach, heatmap, obj, hand, finger, seed, progress)
 
