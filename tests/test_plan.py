@@ -597,6 +597,28 @@ def test_planner_says_so_when_no_grasp_is_functional(box_case: dict[str, Any]) -
     assert np.array_equal(more.T_object_palm[first], g.T_object_palm)
 
 
+def test_planner_runs_in_inference_mode_with_the_same_grasps_as_in_grad_mode(box_case: dict[str, Any]) -> None:
+    # The stage runs in torch's inference mode for speed (its rounds are bound by per-operation overhead);
+    # that must not change a single bit of what it plans.
+    c = box_case
+    short = dataclasses.replace(SMALL, attempts=1, extra_attempts=0, steps=120)
+    inputs = (c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"])
+    modes: list[bool] = []
+    fast = plan.run(short, *inputs, seed=3, progress=lambda fraction, what: modes.append(torch.is_inference_mode_enabled()))
+    assert modes and all(modes)
+    assert not torch.is_inference_mode_enabled()
+    with plan.single_thread():
+        slow = plan._run(short, *inputs, seed=3, progress=None)
+    for field in dataclasses.fields(Grasps):
+        a, b = getattr(fast, field.name), getattr(slow, field.name)
+        if field.name.startswith("seconds"):
+            continue
+        if isinstance(a, np.ndarray):
+            assert a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), field.name
+        else:
+            assert a == b, field.name
+
+
 def test_extra_attempts_run_only_after_a_failed_first_batch(box_case: dict[str, Any]) -> None:
     c = box_case
     once = dataclasses.replace(SMALL, attempts=1, extra_attempts=4)
