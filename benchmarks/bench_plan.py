@@ -23,10 +23,12 @@ import dataclasses
 import multiprocessing
 import resource
 import shlex
+import statistics
 import sys
 import time
 
 import torch
+from bench_plan_overhead import op_microseconds
 
 from pipeline.config import available_options, compose
 from pipeline.runner import run_pipeline
@@ -126,8 +128,10 @@ def main() -> None:
             print(rows[-1], file=sys.stderr, flush=True)  # progress; the table goes to stdout
     # The largest of this process and its workers (ru_maxrss is KiB on Linux).
     peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024
+    # The planner's time follows this machine's cost per small operation (bench_plan_overhead.py).
+    op_us = statistics.median(op_microseconds(True, reps=5000) for _ in range(5))
     print(f"\ntorch {torch.__version__}, 1 thread inside the stage, {args.jobs} job(s); peak RSS {peak:.0f} MiB per "
-          "process\n")
+          f"process; one small torch operation {op_us:.1f} us (inference mode, median of 5)\n")
     print("\n".join(rows))
 
 
