@@ -38,6 +38,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import NoReturn
 
+from tqdm import tqdm
+
 from pipeline.config import PROJECT_ROOT, available_options
 
 #: Hands of the README's tables.
@@ -146,8 +148,22 @@ def prepare(root: Path, staging: Path, paths: Sequence[str]) -> None:
         (staging / "benchmarks").symlink_to(root / "benchmarks", target_is_directory=True)
 
 
-def run_step(step: Step, staging: Path, python: str) -> tuple[int, Path]:
-    """Run ``step`` in ``staging``: its exit code and its log."""
+def last_line(path: Path, width: int = 70) -> str:
+    """The last non-blank line of a log (its progress bars' redraws split at carriage returns), shortened."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return ""
+    lines = [ln.strip() for ln in tail.replace("\r", "\n").splitlines() if ln.strip()]
+    line = lines[-1] if lines else ""
+    return line if len(line) <= width else line[: width - 3] + "..."
+
+
+def run_step(step: Step, staging: Path, python: str, tick: Callable[[Path], None] | None = None) -> tuple[int, Path]:
+    """Run ``step`` in ``staging``: its exit code and its log. ``tick(log)`` is called about once a second
+    while it runs (the progress display)."""
     for rel in step.writes:
         target = staging / rel
         if target.is_dir():
@@ -156,15 +172,18 @@ def run_step(step: Step, staging: Path, python: str) -> tuple[int, Path]:
     log = staging / "logs" / f"{step.name}.log"
     argv = [python if a == "python" else a for a in step.argv]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    with open(log, "w") as err:
-        if step.stdout_to is None:
-            proc = subprocess.run(argv, cwd=staging, stdout=err, stderr=subprocess.STDOUT, env=env, check=False)
-        else:
-            out_path = staging / step.stdout_to
-            out_path.parent.mkdir(parents=True, exist_ok=True)
-            with open(out_path, "w") as out:
-                proc = subprocess.run(argv, cwd=staging, stdout=out, stderr=err, env=env, check=False)
-    return proc.returncode, log
+    out_path = None if step.stdout_to is None else staging / step.stdout_to
+    if out_path is not None:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as err, open(out_path or os.devnull, "w") as out:
+        proc = subprocess.Popen(argv, cwd=staging, stdout=err if out_path is None else out,
+                                stderr=subprocess.STDOUT if out_path is None else err, env=env)
+        while True:
+            try:
+                return proc.wait(timeout=1.0), log
+            except subprocess.TimeoutExpired:
+                if tick is not None:
+                    tick(log)
 
 
 def publish(root: Path, staging: Path, paths: Sequence[str]) -> None:
@@ -180,13 +199,15 @@ def regenerate(
     copies: Sequence[str] | None = None,
     python: str = sys.executable,
     log: Callable[[str], None] = print,
+    show_progress: bool = False,
 ) -> int:
     """Run ``steps`` in a new ``staging`` folder for the project at ``root``; publish only if all succeed.
 
     ``copies``: the project paths copied into ``staging`` first (default: those the steps remake), so
     that a step finds the reports of steps not run (the results step reads them all). Only the paths the
     steps remake are copied back. Returns 0 when the project got the remade files, 1 when a step failed
-    or the project's README changed during the run (the project is then unchanged and ``staging`` kept).
+    or the project's README changed during the run, 130 when interrupted (the project is then unchanged
+    and ``staging`` kept).
     """
     paths = generated_paths(steps)
     readme_before = _digest(root / "README.md")
@@ -196,7 +217,22 @@ def regenerate(
     for i, step in enumerate(steps, 1):
         log(f"[{i}/{len(steps)}] {step.name}: {step.shell()}")
         t0 = time.perf_counter()
-        code, step_log = run_step(step, staging, python)
+        # On a terminal: the step's elapsed time and its log's last line, redrawn in place.
+        bar = tqdm(total=None, desc=step.name, disable=not show_progress, file=sys.stderr, leave=False,
+                   bar_format="{desc} {elapsed} {postfix}")
+
+        def tick(path: Path, bar: tqdm = bar) -> None:
+            bar.set_postfix_str(last_line(path), refresh=False)
+            bar.refresh()
+
+        try:
+            code, step_log = run_step(step, staging, python, tick)
+        except KeyboardInterrupt:
+            log(f"error: interrupted during step {step.name!r}; the project is unchanged; the staging folder "
+                f"{staging} stays")
+            return 130
+        finally:
+            bar.close()
         took = time.perf_counter() - t0
         if code not in step.ok_codes:
             log(f"error: step {step.name!r} failed with exit code {code} after {took:.0f} s (expected "
@@ -250,7 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"then, if every step succeeded, copied back: {', '.join(generated_paths(steps))}")
         return 0
     staging = PROJECT_ROOT / "outputs" / "regenerate" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-    return regenerate(PROJECT_ROOT, steps, staging, copies=generated_paths(default_steps()))
+    return regenerate(PROJECT_ROOT, steps, staging, copies=generated_paths(default_steps()),
+                      show_progress=sys.stderr.isatty())
 
 
 if __name__ == "__main__":

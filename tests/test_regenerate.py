@@ -154,3 +154,14 @@ def test_staging_mirrors_the_layout_so_benchmarks_run_as_the_readme_prints_them(
                   stdout_to="docs/results/x.txt")
     assert R.regenerate(root, [step], tmp_path / "staging", log=lambda line: None) == 0
     assert (root / "docs" / "results" / "x.txt").read_text() == "$ python benchmarks/bench_x.py --n 2\n"
+
+
+def test_a_running_step_reports_its_logs_last_line(tmp_path: Path) -> None:
+    """The progress display polls the step's log while it runs: a redrawn progress bar shows its latest state."""
+    (tmp_path / "logs").mkdir()
+    code = "import sys, time; sys.stderr.write('sweep 10%\\rsweep 55%'); sys.stderr.flush(); time.sleep(2.5)"
+    seen: list[str] = []
+    step = R.Step("slow", _py(code), ())
+    rc, log = R.run_step(step, tmp_path, sys.executable, tick=lambda path: seen.append(R.last_line(path)))
+    assert rc == 0 and seen and seen[-1] == "sweep 55%"
+    assert R.last_line(tmp_path / "missing.log") == ""
