@@ -164,6 +164,8 @@ class Pair:
     sim: SimResults | None = None
     #: Each attempt's result by :func:`pipeline.contact_report.verdict`, in attempt order (None: not feasible).
     verdicts: list[str] | None = None
+    #: Each attempt's result's palm gap, metres: its collision spheres' smallest distance to the surface.
+    palm_gaps: list[float] | None = None
     obj: ObjectModel | None = field(default=None, repr=False)
     hand: HandModel | None = field(default=None, repr=False)
 
@@ -198,7 +200,8 @@ def plan(obj: str, hand: str, attempts: int, overrides: Sequence[str]) -> Pair:
     )
     report = result.contacts
     verdicts = None if report is None else [verdict(grasps, i, c, report.friction) for _, i, c in report.attempts]
-    return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts)
+    gaps = None if report is None else [report.palms[i][0] for _, i, _ in report.attempts]
+    return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts, palm_gaps=gaps)
 
 
 def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str], simulate: bool = True) -> list[str]:
@@ -208,7 +211,8 @@ def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str]
         f"`{_command(attempts, overrides, simulate)}`: each attempt's result (rank 0) by the first functional-grasp "
         "check it fails (pad on the part, holding force closure, penetration). For a closure miss: whether the holding "
         "contacts (palm and other fingers, `pipeline/contact_report.py`) are one-sided (their friction cones on one "
-        "side of a plane: provably no closure) and whether the palm touches.", "",
+        "side of a plane: provably no closure) and whether the palm touches; if not, how far off it is (its "
+        "collision spheres' smallest distance to the surface: a near miss or a palm the grasp holds away).", "",
         "| object | hand | " + " | ".join(f"attempt {a}" for a in range(attempts)) + " |",
         "|---|---|" + "---|" * attempts,
     ]
@@ -218,7 +222,10 @@ def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str]
             continue
         for v in pair.verdicts:
             totals.setdefault(pair.row.hand, dict.fromkeys(VERDICTS, 0))[v] += 1
-        lines.append(f"| {pair.row.obj} | {pair.row.hand} | " + " | ".join(pair.verdicts) + " |")
+        gaps = pair.palm_gaps or [None] * len(pair.verdicts)
+        cells = [v if g is None or not v.endswith("palm off") else f"{v} {1000 * g:.1f} mm"
+                 for v, g in zip(pair.verdicts, gaps, strict=True)]
+        lines.append(f"| {pair.row.obj} | {pair.row.hand} | " + " | ".join(cells) + " |")
     lines += ["", "| hand | " + " | ".join(VERDICTS) + " |", "|---|" + "---|" * len(VERDICTS)]
     lines += [f"| {hand} | " + " | ".join(str(n) for n in counts.values()) + " |" for hand, counts in totals.items()]
     return lines

@@ -13,6 +13,7 @@ import contextlib
 import csv
 import dataclasses
 import io
+import re
 from pathlib import Path
 from typing import Any
 
@@ -89,7 +90,8 @@ def result_models(cfg: dict[str, Any]) -> tuple[ObjectModel, HandModel]:
 def test_failures_table_names_each_attempts_first_failed_check(tiny: TinyRun) -> None:
     text = (tiny.folder / "out" / "failures.md").read_text()
     row = next(line for line in text.splitlines() if line.startswith("| spray_small | shadow |"))
-    verdicts = [cell.strip() for cell in row.strip("|").split("|")[2:]]
+    # A palm that does not touch is said how far off it is: "..., palm off 12.3 mm".
+    verdicts = [re.sub(r"(palm off) \d+\.\d mm$", r"\1", cell.strip()) for cell in row.strip("|").split("|")[2:]]
     assert len(verdicts) == 2 and set(verdicts) <= set(VERDICTS)
     table = _csv(tiny.folder / "out" / "consistency.csv")[0]
     # The verdicts agree with Table I's own counts: functional grasps, and the pad off the part.
@@ -97,6 +99,18 @@ def test_failures_table_names_each_attempts_first_failed_check(tiny: TinyRun) ->
     assert verdicts.count("pad off the part") == 2 - int(table["functional_pad"])
     totals = next(line for line in text.splitlines() if line.startswith("| shadow |"))
     assert [int(x) for x in totals.strip("|").split("|")[1:]] == [verdicts.count(v) for v in VERDICTS]
+
+
+def test_failures_table_says_how_far_off_a_palm_that_does_not_touch_is() -> None:
+    row = Row("remote", "barrett", 3, 1, 3, 1, 1, 2.0, "computed", "")
+    verdicts = ["functional grasp", "holding one-sided, palm off", "holding closure missing, palm on"]
+    pair = Pair(row, verdicts=verdicts, palm_gaps=[0.0001, 0.02894, -0.0002])
+    lines = consistency.failure_lines([pair], 3, [], simulate=False)
+    cells = next(line for line in lines if line.startswith("| remote | barrett |")).strip("|").split("|")[2:]
+    assert [c.strip() for c in cells] == [
+        "functional grasp", "holding one-sided, palm off 28.9 mm", "holding closure missing, palm on"]
+    totals = next(line for line in lines if line.startswith("| barrett |"))
+    assert totals.strip("|").split("|")[1:] == [" 1 ", " 0 ", " 0 ", " 1 ", " 0 ", " 0 ", " 1 "]
 
 
 def test_the_passes_simulation_column_counts_the_functional_grasps_that_pass(
