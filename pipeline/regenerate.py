@@ -10,7 +10,8 @@ half-way never leaves the project half-regenerated:
    ``docs/rollouts``) and a link to ``benchmarks/``, so the commands run there exactly as the README
    prints them and every path they record reads as it does in the project. Its store
    (``outputs/store`` inside it) starts empty, so every stage computes and the tables time
-   computing, not cache reads; the project's own store is not touched.
+   computing, not cache reads; the project's own store is not touched. The simulation's cache of
+   convex decompositions (``outputs/coacd``, mesh processing, not results) is shared with the project's.
 2. The steps run one after another in the staging folder, each logging to ``logs/<step>.log`` there
    (a benchmark's output goes to its report file). The first step that fails stops the run.
 3. Only when every step succeeded are the generated files copied back into the project, and only if
@@ -146,6 +147,12 @@ def prepare(root: Path, staging: Path, paths: Sequence[str]) -> None:
             _copy(root / rel, staging / rel)
     if (root / "benchmarks").is_dir():
         (staging / "benchmarks").symlink_to(root / "benchmarks", target_is_directory=True)
+    # The simulation's convex decompositions (beside the store) are mesh processing, not results: shared, so
+    # that the simulate stage's times are not those of decomposing the scans once more.
+    coacd = root / "outputs" / "coacd"
+    if coacd.is_dir():
+        (staging / "outputs").mkdir()
+        (staging / "outputs" / "coacd").symlink_to(coacd.resolve(), target_is_directory=True)
 
 
 def last_line(path: Path, width: int = 70) -> str:

@@ -165,3 +165,18 @@ def test_a_running_step_reports_its_logs_last_line(tmp_path: Path) -> None:
     rc, log = R.run_step(step, tmp_path, sys.executable, tick=lambda path: seen.append(R.last_line(path)))
     assert rc == 0 and seen and seen[-1] == "sweep 55%"
     assert R.last_line(tmp_path / "missing.log") == ""
+
+
+def test_the_decomposition_cache_is_shared_and_survives_the_staging_clean_up(tmp_path: Path) -> None:
+    root = _project(tmp_path / "project")
+    (root / "outputs" / "coacd").mkdir(parents=True)
+    (root / "outputs" / "coacd" / "mesh.obj").write_text("hull\n")
+    # Reads the project's decomposition through the staging folder and adds one, as the simulate stage would.
+    code = ("import pathlib; c = pathlib.Path('outputs/coacd'); "
+            "pathlib.Path('docs/results/b/seen.txt').write_text((c / 'mesh.obj').read_text()); "
+            "(c / 'new.obj').write_text('new hull')")
+    step = R.Step("simulate-like", _py(code), ("docs/results/b",))
+    assert R.regenerate(root, [step], tmp_path / "staging", log=lambda line: None) == 0
+    assert (root / "docs" / "results" / "b" / "seen.txt").read_text() == "hull\n"
+    assert sorted(p.name for p in (root / "outputs" / "coacd").iterdir()) == ["mesh.obj", "new.obj"]
+    assert not (tmp_path / "staging" / "outputs").exists()
