@@ -280,8 +280,11 @@ def chosen_steps(parser: argparse.ArgumentParser, steps: Sequence[Step], skip: S
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog="python -m pipeline.regenerate", description=__doc__.splitlines()[0])
-    parser.add_argument("--skip", nargs="+", default=[], metavar="STEP", help="steps to leave out")
+    names = ", ".join(s.name for s in default_steps())
+    parser = _Parser(prog="python -m pipeline.regenerate",
+                     description="Remake every generated table and figure of the README in one run, in a staging "
+                                 "folder; the project gets the remade files only when every step succeeded.")
+    parser.add_argument("--skip", nargs="+", default=[], metavar="STEP", help=f"steps to leave out, of: {names}")
     parser.add_argument("--only", nargs="+", default=[], metavar="STEP", help="run just these steps")
     parser.add_argument("--dry-run", action="store_true", help="print the steps, run nothing")
     args = parser.parse_args(argv)
