@@ -185,12 +185,21 @@ def run_step(step: Step, staging: Path, python: str, tick: Callable[[Path], None
     with open(log, "w") as err, open(out_path or os.devnull, "w") as out:
         proc = subprocess.Popen(argv, cwd=staging, stdout=err if out_path is None else out,
                                 stderr=subprocess.STDOUT if out_path is None else err, env=env)
-        while True:
+        try:
+            while True:
+                try:
+                    return proc.wait(timeout=1.0), log
+                except subprocess.TimeoutExpired:
+                    if tick is not None:
+                        tick(log)
+        except BaseException:  # an interrupt: the step must not run on behind the caller's back
+            proc.terminate()
             try:
-                return proc.wait(timeout=1.0), log
+                proc.wait(timeout=10.0)
             except subprocess.TimeoutExpired:
-                if tick is not None:
-                    tick(log)
+                proc.kill()
+                proc.wait()
+            raise
 
 
 def publish(root: Path, staging: Path, paths: Sequence[str]) -> None:

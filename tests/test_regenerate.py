@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -180,3 +181,19 @@ def test_the_decomposition_cache_is_shared_and_survives_the_staging_clean_up(tmp
     assert (root / "docs" / "results" / "b" / "seen.txt").read_text() == "hull\n"
     assert sorted(p.name for p in (root / "outputs" / "coacd").iterdir()) == ["mesh.obj", "new.obj"]
     assert not (tmp_path / "staging" / "outputs").exists()
+
+
+def test_an_interrupt_stops_the_step_and_leaves_the_project_as_it_was(tmp_path: Path) -> None:
+    root = _project(tmp_path / "project")
+    before = _tree(root)
+    marker = tmp_path / "still_running"
+    # The step interrupts its caller (as Ctrl-C would), then would write a file 3 s later if left running.
+    code = ("import os, signal, time, pathlib; os.kill(os.getppid(), signal.SIGINT); time.sleep(3); "
+            f"pathlib.Path({str(marker)!r}).write_text('x')")
+    steps = [R.Step("long", _py(code), ("docs/results/a",))]
+    lines: list[str] = []
+    assert R.regenerate(root, steps, tmp_path / "staging", log=lines.append) == 130
+    assert _tree(root) == before
+    assert any(line.startswith("error: interrupted during step 'long'") for line in lines)
+    time.sleep(4)
+    assert not marker.exists()  # the step was stopped, not left running
