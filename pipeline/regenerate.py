@@ -46,13 +46,14 @@ from pipeline.config import PROJECT_ROOT, available_options
 #: Hands of the README's tables.
 HANDS = ("shadow", "barrett")
 
-#: Benchmark reports of the README's results block, in its order: (step name, script, its arguments).
-BENCHMARKS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("bench-reach", "reach", ("--repeats", "5")),
-    ("bench-plan", "plan", ()),
-    ("bench-paper", "plan_paper", ("--pairs", "all", "--paper", "--paper-attempts", "5", "--jobs", "2")),
-    ("bench-simulate", "simulate", ("--grasps", "48", "--repeats", "3", "--workers", "2")),
-    ("bench-hardware", "hardware", ()),
+#: The benchmarks of the README's results block, in its order: (step name, script, its arguments, report).
+BENCHMARKS: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
+    ("bench-reach", "bench_reach.py", ("--repeats", "5"), "reach"),
+    ("bench-plan", "bench_plan.py", (), "plan"),
+    ("bench-paper", "bench_plan.py", ("--pairs", "all", "--paper", "--paper-attempts", "5", "--jobs", "2"),
+     "plan_paper"),
+    ("bench-simulate", "bench_simulate.py", ("--grasps", "48", "--repeats", "3", "--workers", "2"), "simulate"),
+    ("bench-hardware", "bench_hardware.py", (), "hardware"),
 )
 
 
@@ -82,6 +83,7 @@ class Step:
 
 
 def bench_report(name: str) -> str:
+    """Where a benchmark's printed output is committed (relative to the project root)."""
     return f"docs/results/bench/{name}.txt"
 
 
@@ -102,15 +104,14 @@ def default_steps() -> list[Step]:
         Step("gallery", ("python", "-m", "pipeline.gallery", "--out", "docs/figures", "--readme", "README.md"),
              ("docs/figures", "README.md")),
     ]
-    for name, report, args in BENCHMARKS:
-        script = "plan" if report == "plan_paper" else report
-        steps.append(Step(name, ("python", f"benchmarks/bench_{script}.py", *args), (bench_report(report),),
+    for name, script, args, report in BENCHMARKS:
+        steps.append(Step(name, ("python", f"benchmarks/{script}", *args), (bench_report(report),),
                           stdout_to=bench_report(report)))
     steps.append(Step(
         "results",
         ("python", "-m", "pipeline.results", "--sweep", "docs/results/sweep",
          "--consistency", "docs/results/consistency", "--certificate", "docs/results/reach_certificate",
-         "--bench", *(bench_report(report) for _, report, _ in BENCHMARKS), "--readme", "README.md"),
+         "--bench", *(bench_report(report) for *_, report in BENCHMARKS), "--readme", "README.md"),
         ("README.md",),
     ))
     return steps
