@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -192,7 +193,13 @@ def test_an_interrupt_stops_the_step_and_leaves_the_project_as_it_was(tmp_path: 
             f"pathlib.Path({str(marker)!r}).write_text('x')")
     steps = [R.Step("long", _py(code), ("docs/results/a",))]
     lines: list[str] = []
-    assert R.regenerate(root, steps, tmp_path / "staging", log=lines.append) == 130
+    # Python's own Ctrl-C handler, whatever this process inherited (a shell's background job ignores SIGINT).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        code_returned = R.regenerate(root, steps, tmp_path / "staging", log=lines.append)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert code_returned == 130
     assert _tree(root) == before
     assert any(line.startswith("error: interrupted during step 'long'") for line in lines)
     time.sleep(4)
