@@ -85,7 +85,9 @@ def cylinder_grasp(
 
     The cylinder is rubbery (friction 1.2). At 0.8 it spun 99-158 degrees in the hand when the twin's fixture let
     go in 3 of 40 executions on 2026-12-21, and once its patch left the pad (pressed 0.00 N, lifted 5.2 cm); at
-    1.2 none of 40 turned more than 6.2 degrees during the lift.
+    1.2 none of 40 turned more than 6.2 degrees during the lift. Its mesh has rings every centimetre, so that the
+    box's faces form one patch: with trimesh's full-length side triangles the press went uncounted (0.00 N) in
+    4 of 8 executions later that day, the pad on the cylinder but its contact on a triangle outside the part.
     """
     R = palm_rotation(hand, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]))
     a_p = hand.palm_approach.numpy()
@@ -106,7 +108,12 @@ def cylinder_grasp(
     pad = hand.pads(torch.as_tensor(q), torch.as_tensor(T)).position[f].numpy()
     point = np.array([pad[0], *(pad[1:] * radius / np.linalg.norm(pad[1:]))])  # the surface point under the pad
     t = -np.array([0.0, *point[1:]]) / radius  # pressed into the surface
-    mesh = trimesh.creation.cylinder(radius, length, sections=64)
+    # Rings every centimetre: trimesh's cylinder has side triangles the whole length long, so the box selects
+    # every other one (those whose centroid falls in it) and a contact there lies on the part or not by which
+    # triangle of its quad it hits: the pad's press counted or not as the tool turned a few degrees in the hand.
+    z = np.linspace(-length / 2, length / 2, round(length / 0.01) + 1)
+    profile = np.vstack([[0.0, -length / 2], np.column_stack([np.full_like(z, radius), z]), [0.0, length / 2]])
+    mesh = trimesh.creation.revolve(profile, sections=64)
     mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     path = directory / f"cylinder_{hand.name}.stl"
     mesh.export(path)
