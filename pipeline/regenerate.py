@@ -299,6 +299,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="print the steps, run nothing")
     args = parser.parse_args(argv)
     steps = chosen_steps(parser, default_steps(), args.skip, args.only)
+    results = next(s for s in default_steps() if s.name == "results")
+    fed = [s.name for s in steps if set(s.writes) & set(results.argv)]
+    if fed and results.name not in {s.name for s in steps}:
+        verb = "remakes" if len(fed) == 1 else "remake"
+        print(f"note: the README's results block reads what {', '.join(fed)} {verb}; add 'results' to the steps "
+              "to remake it too")
     if args.dry_run:
         print("in a staging copy of the project's generated files, with an empty store:")
         for i, step in enumerate(steps, 1):

@@ -143,6 +143,11 @@ def test_cli_names_a_bad_step_in_one_line_and_a_dry_run_writes_nothing(
     assert R.main(["--dry-run", "--skip", "bench-paper"]) == 0
     out = capsys.readouterr().out
     assert "bench-paper" not in out and "[9/9] results: python -m pipeline.results" in out
+    assert R.main(["--dry-run", "--only", "bench-reach"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("note: the README's results block reads what bench-reach remakes; add 'results'")
+    assert R.main(["--dry-run", "--only", "bench-reach", "results"]) == 0
+    assert not capsys.readouterr().out.startswith("note:")
     after = sorted(staging_parent.iterdir()) if staging_parent.exists() else []
     assert after == before
 
