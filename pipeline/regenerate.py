@@ -290,7 +290,8 @@ def chosen_steps(parser: argparse.ArgumentParser, steps: Sequence[Step], skip: S
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    names = ", ".join(s.name for s in default_steps())
+    every = default_steps()
+    names = ", ".join(s.name for s in every)
     parser = _Parser(prog="python -m pipeline.regenerate",
                      description="Remake every generated table and figure of the README in one run, in a staging "
                                  "folder; the project gets the remade files only when every step succeeded.")
@@ -298,8 +299,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", default=[], metavar="STEP", help="run just these steps")
     parser.add_argument("--dry-run", action="store_true", help="print the steps, run nothing")
     args = parser.parse_args(argv)
-    steps = chosen_steps(parser, default_steps(), args.skip, args.only)
-    results = next(s for s in default_steps() if s.name == "results")
+    steps = chosen_steps(parser, every, args.skip, args.only)
+    results = next(s for s in every if s.name == "results")
     fed = [s.name for s in steps if set(s.writes) & set(results.argv)]
     if fed and results.name not in {s.name for s in steps}:
         verb = "remakes" if len(fed) == 1 else "remake"
@@ -312,7 +313,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"then, if every step succeeded, copied back: {', '.join(generated_paths(steps))}")
         return 0
     staging = PROJECT_ROOT / "outputs" / "regenerate" / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-    return regenerate(PROJECT_ROOT, steps, staging, copies=generated_paths(default_steps()),
+    return regenerate(PROJECT_ROOT, steps, staging, copies=generated_paths(every),
                       show_progress=sys.stderr.isatty())
 
 

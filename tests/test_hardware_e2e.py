@@ -108,9 +108,8 @@ def cylinder_grasp(
     pad = hand.pads(torch.as_tensor(q), torch.as_tensor(T)).position[f].numpy()
     point = np.array([pad[0], *(pad[1:] * radius / np.linalg.norm(pad[1:]))])  # the surface point under the pad
     t = -np.array([0.0, *point[1:]]) / radius  # pressed into the surface
-    # Rings every centimetre: trimesh's cylinder has side triangles the whole length long, so the box selects
-    # every other one (those whose centroid falls in it) and a contact there lies on the part or not by which
-    # triangle of its quad it hits: the pad's press counted or not as the tool turned a few degrees in the hand.
+    # Rings every centimetre (docstring): trimesh's cylinder has side triangles the whole length long, of which
+    # the box would select every other one (those whose centroid falls in it).
     z = np.linspace(-length / 2, length / 2, round(length / 0.01) + 1)
     profile = np.vstack([[0.0, -length / 2], np.column_stack([np.full_like(z, radius), z]), [0.0, length / 2]])
     mesh = trimesh.creation.revolve(profile, sections=64)
