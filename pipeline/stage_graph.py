@@ -110,6 +110,15 @@ def _cluster(ctx: StageContext, inputs: Mapping[str, Any]) -> Heatmap:
 
 def _validate_plan(cfg: Mapping[str, Any]) -> None:
     plan.PlanParams.from_config(cfg["plan"])
+    _traced(cfg)
+
+
+def _traced(cfg: Mapping[str, Any]) -> bool:
+    """The top-level ``trace`` flag (not in the plan stage's key: it changes no result, only the speed)."""
+    value = cfg.get("trace", True)
+    if not isinstance(value, bool):
+        raise ConfigError(f"trace = {value!r}: expected true or false")
+    return value
 
 
 def _preflight_plan(ctx: StageContext) -> None:
@@ -122,7 +131,7 @@ def _plan(ctx: StageContext, inputs: Mapping[str, Any]) -> Grasps:
     params = plan.PlanParams.from_config(ctx.cfg["plan"])
     return plan.run(
         params, inputs["sample"], inputs["reach"], inputs["cluster"], ctx.obj, ctx.require_hand(),
-        functional_finger(ctx), int(ctx.cfg["seed"]), ctx.progress,
+        functional_finger(ctx), int(ctx.cfg["seed"]), ctx.progress, traced=_traced(ctx.cfg),
     )
 
 

@@ -179,7 +179,9 @@ class SDFGrid:
         out = x - xc
         dist_out = torch.linalg.norm(out, dim=-1)
         outside = dist_out > 0
-        if bool(outside.any()):
+        # A trace (stages.tracing) must not depend on the points: it always takes the branch, which leaves
+        # inside points as they are.
+        if torch.jit.is_tracing() or bool(outside.any()):
             d = torch.where(outside, d + dist_out, d)
             away = out / dist_out.clamp_min(1e-12).unsqueeze(-1)
             grad = torch.where(outside.unsqueeze(-1), away, grad)

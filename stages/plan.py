@@ -113,7 +113,7 @@ from stages.grasp_energy import (
 )
 from stages.grasp_quality import epsilon_volume
 from stages.hand_model import HandModel
-from stages.kinematics import BodyPoses
+from stages.kinematics import MATMUL_BATCH, BodyPoses
 from stages.object_geometry import SDFGrid
 from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
@@ -125,6 +125,7 @@ from stages.reach import (
     roll_about_approach,
     solve_pad_ik,
 )
+from stages.tracing import TracedBatch
 
 #: GraspIt's axis-angle position space: (min, max, jump), metres and radians, and circularity.
 TRANSLATION_SPACE = ((-0.25, 0.25, 0.15), (-0.25, 0.25, 0.15), (-0.25, 0.35, 0.15))
@@ -1327,6 +1328,7 @@ def run(
     finger: str,
     seed: int,
     progress: Callable[[float, str], None] | None = None,
+    traced: bool = True,
 ) -> Grasps:
     """Plan functional grasps: ``params.attempts`` batched attempts, ``best_k`` finished grasps each.
 
@@ -1340,6 +1342,9 @@ def run(
         finger: the functional finger.
         seed: random seed.
         progress: optional callback (fraction done, what).
+        traced: the annealer's state evaluation is replayed from TorchScript traces
+            (:class:`stages.tracing.TracedBatch`): the same grasps bit for bit, faster; False runs it
+            as plain Python (e.g. to step through it in a debugger).
 
     Raises:
         StageInputError: the inputs do not belong to this object, hand and finger, or the refined
@@ -1350,7 +1355,7 @@ def run(
     # its rounds are bound by per-operation overhead, so this alone makes an attempt about 1.2 times
     # faster, with the same grasps (benchmarks/bench_plan_overhead.py).
     with single_thread(), torch.inference_mode():
-        return _run(params, samples, reach, heatmap, obj, hand, finger, seed, progress)
+        return _run(params, samples, reach, heatmap, obj, hand, finger, seed, progress, traced)
 
 
 def _run(
@@ -1363,6 +1368,7 @@ def _run(
     finger: str,
     seed: int,
     progress: Callable[[float, str], None] | None,
+    traced: bool = True,
 ) -> Grasps:
     report = progress or (lambda fraction, what: None)
     weights = params.energy_weights(hand)
@@ -1383,6 +1389,9 @@ def _run(
     tracking = params.track_functional > 0 and bool(space32.finger_dofs)
     tracker = FunctionalTracker(space32, finger, obj, params.track_functional) if tracking else None
     evaluate = state_evaluator(space32, energy32, params.penetration_tolerance, tracker)
+    if traced:
+        # Its only branch on the batch's shape: forward kinematics turns hinges one of two ways by batch size.
+        evaluate = TracedBatch(evaluate, shape_class=lambda x: x.shape[0] > MATMUL_BATCH)
 
     energy64 = GraspEnergy(hand, samples, scores, finger, weights, palm, params.self_collision)
     friction = obj.friction if params.friction is None else params.friction

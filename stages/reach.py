@@ -189,6 +189,7 @@ class FingerChain:
         self.q_rest = hand.clamp_joints(torch.zeros(hand.n_joints, dtype=hand.dtype, device=hand.device))
         path = set(hand.tree.ancestors(self.pad_body)) | {hand.palm_body}
         self.sphere_mask = torch.tensor([int(b) in path for b in hand.sphere_body], device=hand.device)
+        self.hinge = torch.tensor([hand.tree.is_hinge[j] for j in self.joints], device=hand.device)
 
     @property
     def dof_names(self) -> list[str]:
@@ -216,9 +217,8 @@ class FingerChain:
         normal = (R @ self.pad_normal.unsqueeze(-1)).squeeze(-1)
         ax = torch.stack([axes[j][0] for j in self.joints], dim=-1)  # (..., 3, C)
         anchor = torch.stack([axes[j][1] for j in self.joints], dim=-1)
-        hinge = torch.tensor([self.hand.tree.is_hinge[j] for j in self.joints], device=ax.device)
-        lin = torch.where(hinge, torch.linalg.cross(ax, pad.unsqueeze(-1) - anchor, dim=-2), ax)
-        rot = torch.where(hinge, ax, torch.zeros_like(ax))
+        lin = torch.where(self.hinge, torch.linalg.cross(ax, pad.unsqueeze(-1) - anchor, dim=-2), ax)
+        rot = torch.where(self.hinge, ax, torch.zeros_like(ax))
         axis = (R @ self.pad_axis.unsqueeze(-1)).squeeze(-1)
         return PadState(pad, normal, axis, lin @ self.coupling, rot @ self.coupling)
 
@@ -401,7 +401,8 @@ def solve_pad_ik(
     ``refine_roll``, which compares errors) the final pose is not evaluated: position and angle errors
     are NaN and ``at_limit`` False, for callers that keep only the variables (the planner's tracker).
     """
-    B, F = a0.shape
+    # F from the chain, not from a0's shape: a traced caller (stages.tracing) would otherwise record it as a size.
+    B, F = a0.shape[0], len(chain.dofs)
     dt, dev = a0.dtype, a0.device
     slide = chain.span_hi > chain.span_lo
     disc = params.meeting_radius > 0
@@ -457,7 +458,7 @@ def solve_pad_ik(
             cols_pos.append(torch.linalg.cross(axis.expand_as(tgt), tgt - c, dim=-1).unsqueeze(-1))
             cols_rot.append(axis.expand_as(tgt).unsqueeze(-1))
         J_pos, J_rot = torch.cat(cols_pos, -1), torch.cat(cols_rot, -1)
-        n_var = J_pos.shape[-1]
+        n_var = F + int(slide) + 2 * int(disc) + int(roll_now)  # J_pos's columns, counted without reading its shape
         e_pos = tgt - state.position
         e_rot = torch.linalg.cross(state.normal, dirn, dim=-1)
         # Rotations about the pad normal do not change it: drop that component.

@@ -222,6 +222,7 @@ CONFIG_ERRORS = [
     ("unknown-sample-key", ["+sample.typo=1"], ConfigError, "'typo'"),
     ("seed-negative", ["seed=-1"], ConfigError, "seed = -1"),
     ("seed-not-an-integer", ["seed=abc"], ConfigError, "seed = 'abc'"),
+    ("trace-not-a-flag", ["stages=[plan]", "trace=maybe"], ConfigError, "trace = 'maybe': expected true or false"),
     ("unknown-branch", ["store.branch=nosuch"], UserInputError, "'nosuch'"),
     ("mesh-scale-zero", ["+object.mesh.scale=0"], ObjectSpecError, "mesh.scale"),
     (

@@ -26,8 +26,10 @@ from stages.artifacts import Grasps, Heatmap
 from stages.errors import ConfigError, StageInputError
 from stages.grasp_energy import EnergyWeights, PalmEnergyParams
 from stages.hand_model import HandModel
+from stages.kinematics import MATMUL_BATCH
 from stages.object_geometry import SDFGrid
 from stages.object_model import load_object
+from stages.tracing import TracedBatch
 
 f64 = torch.float64
 
@@ -597,26 +599,63 @@ def test_planner_says_so_when_no_grasp_is_functional(box_case: dict[str, Any]) -
     assert np.array_equal(more.T_object_palm[first], g.T_object_palm)
 
 
-def test_planner_runs_in_inference_mode_with_the_same_grasps_as_in_grad_mode(box_case: dict[str, Any]) -> None:
-    # The stage runs in torch's inference mode for speed (its rounds are bound by per-operation overhead);
-    # that must not change a single bit of what it plans.
+def assert_same_grasps(a: Grasps, b: Grasps) -> None:
+    """Every field of two planner results equal bit for bit (NaN equal to NaN), timings aside."""
+    for field in dataclasses.fields(Grasps):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if field.name.startswith("seconds"):
+            continue
+        if isinstance(x, np.ndarray):
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), field.name
+        else:
+            assert x == y, field.name
+
+
+def traced_evaluators(monkeypatch: pytest.MonkeyPatch) -> list[TracedBatch[Any]]:
+    """The planner's traced state evaluators, as it makes them (one per stage run)."""
+    made: list[TracedBatch[Any]] = []
+
+    class Recorded(TracedBatch):  # type: ignore[type-arg]
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(plan, "TracedBatch", Recorded)
+    return made
+
+
+def test_planner_runs_in_inference_mode_and_traced_with_the_same_grasps_as_plain_python(
+    box_case: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The stage runs in torch's inference mode and replays its state evaluation from TorchScript traces for
+    # speed (its rounds are bound by per-operation overhead); neither may change a single bit of what it plans.
     c = box_case
     short = dataclasses.replace(SMALL, attempts=1, extra_attempts=0, steps=120)
     inputs = (c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"])
+    made = traced_evaluators(monkeypatch)
     modes: list[bool] = []
     fast = plan.run(short, *inputs, seed=3, progress=lambda fraction, what: modes.append(torch.is_inference_mode_enabled()))
     assert modes and all(modes)
     assert not torch.is_inference_mode_enabled()
+    assert len(made) == 1 and list(made[0].traces) == [False]  # 24 chains x 3 candidates: one trace
     with plan.single_thread():
-        slow = plan._run(short, *inputs, seed=3, progress=None)
-    for field in dataclasses.fields(Grasps):
-        a, b = getattr(fast, field.name), getattr(slow, field.name)
-        if field.name.startswith("seconds"):
-            continue
-        if isinstance(a, np.ndarray):
-            assert a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), field.name
-        else:
-            assert a == b, field.name
+        slow = plan._run(short, *inputs, seed=3, progress=None, traced=False)
+    assert_same_grasps(fast, slow)
+
+
+def test_traces_of_both_kinematics_paths_plan_the_same_grasps(
+    box_case: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Forward kinematics turns hinges one way for batches up to MATMUL_BATCH states and another beyond: with
+    # 200 chains of 3 candidates the rounds start above it and end below it, so both traces are replayed.
+    c = box_case
+    wide = dataclasses.replace(SMALL, attempts=1, extra_attempts=0, steps=30, chains=200, finish_k=5)
+    assert wide.chains * wide.candidates > MATMUL_BATCH
+    inputs = (c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"])
+    made = traced_evaluators(monkeypatch)
+    traced = plan.run(wide, *inputs, seed=1)
+    assert len(made) == 1 and set(made[0].traces) == {False, True}
+    assert_same_grasps(traced, plan.run(wide, *inputs, seed=1, traced=False))
 
 
 def test_extra_attempts_run_only_after_a_failed_first_batch(box_case: dict[str, Any]) -> None:
