@@ -298,6 +298,7 @@ stages:
       - stages/params.py
       - stages/plan.py
       - stages/reach.py
+      - stages/tracing.py
       - conf/object/${item.object}.yaml
       - conf/hand/${item.hand}.yaml
       - ${item.assets}

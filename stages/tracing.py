@@ -59,9 +59,9 @@ def trace(fn: Callable[[torch.Tensor], Out], x: torch.Tensor) -> Callable[[torch
     """
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", torch.jit.TracerWarning)
-        # torch.jit.trace is deprecated in favour of torch.compile and torch.export; neither replays the
-        # recorded kernels bit for bit from C++ (compile fuses them into new code, export's modules run
-        # from Python), and the project pins its torch release.
+        # torch.jit.trace is deprecated in favour of torch.compile and torch.export, but neither replays the
+        # same kernels from C++ (compile generates fused kernels of its own, whose rounding may differ;
+        # export's modules call their operations from Python), and the project pins its torch release.
         warnings.filterwarnings("ignore", message=r".*torch\.jit\.trace.* is deprecated", category=DeprecationWarning)
         traced = torch.jit.trace(fn, (x,), check_trace=False)
     for w in caught:
