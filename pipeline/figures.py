@@ -17,12 +17,7 @@ is the pose of the hand's palm body (the MJCF root body) in the object frame.
 
 from __future__ import annotations
 
-import logging
 import os
-
-# PyOpenGL logs at INFO that its optional C accelerator is missing; under Hydra's logging
-# that line lands among a run's results.
-logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)
 
 # MuJoCo picks its GL backend from MUJOCO_GL when it is first imported: EGL renders
 # offscreen without a display (Mesa llvmpipe on CPU machines). The variables are

@@ -44,8 +44,9 @@ def cli_env() -> dict[str, str]:
     return env
 
 
-def cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(cli_command(args), cwd=cwd, env=cli_env(), capture_output=True, text=True, timeout=120)
+def cli(args: list[str], cwd: Path, **env: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cli_command(args), cwd=cwd, env=cli_env() | env, capture_output=True, text=True,
+                          timeout=120)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -109,8 +110,11 @@ def test_cli_runs_then_hits_cache(tmp_path: Path) -> None:
     assert "| sample | computed |" in summary and key in summary and str(store.resolve()) in summary
     assert not (tmp_path / "outputs").exists()  # nothing went to the default folders
 
-    second = cli(args, tmp_path)
+    # Headless users often export MUJOCO_GL=egl: MuJoCo then loads PyOpenGL, whose INFO line must not show.
+    second = cli(args, tmp_path, MUJOCO_GL="egl")
     assert second.returncode == 0, second.stderr
+    assert "OpenGL" not in second.stdout + second.stderr
+    assert second.stdout.startswith("object ycb_drill")
     stage_line = next(line for line in second.stdout.splitlines() if line.strip().startswith("sample"))
     assert "cached" in stage_line and key in stage_line
     assert "0 computed, 1 from cache" in second.stdout
