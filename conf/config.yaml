@@ -10,7 +10,8 @@ stages: null
 seed: 0
 device: cpu                 # torch device of the batched stages: cpu or cuda
 trace: true                 # replay the planner's state evaluation from TorchScript traces: the same grasps
-                            # bit for bit, faster (false: plain Python, e.g. to step through it in a debugger)
+                            # bit for bit, faster (false: plain Python, e.g. to debug it; not in the plan's
+                            # cache key, so a stored plan is read back: use a fresh store.path)
 functional_finger: null     # null: the object's role (index, thumb) mapped by the hand; or a finger name
 
 outputs:                    # written into the run folder
