@@ -28,6 +28,8 @@ SURFACE_TOLERANCE = 0.002
 #: Meshes larger than this (bounding-box diagonal, metres) are taken to be in millimetres.
 MAX_DIAGONAL = 3.0
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
+#: ``mesh.max_edge`` may not split a mesh into more faces than this.
+MAX_SPLIT_FACES = 500_000
 
 
 @dataclass(frozen=True)
@@ -145,16 +147,48 @@ def validate_mesh(name: str, mesh: trimesh.Trimesh) -> None:
         )
 
 
-def select_faces(name: str, mesh: trimesh.Trimesh, part: Mapping[str, Any]) -> np.ndarray:
-    """Face ids of the functional part region ``part`` (box, sphere or explicit faces)."""
+def split_faces(name: str, mesh: trimesh.Trimesh, max_edge: float) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The same surface with every edge at most ``max_edge`` metres, and the input face (F',) of each new face.
+
+    Edges are bisected at shared midpoints (:func:`trimesh.remesh.subdivide_to_size`), so the surface,
+    its volume and its watertightness stay exactly as they were. Meshes exported from CAD tools have
+    faces as large as the tool's flat sides, and a functional part given as a region is the faces
+    whose centres lie in it (:func:`select_faces`): split, a button-sized region holds faces.
+
+    Raises:
+        ObjectSpecError: the split would exceed ``MAX_SPLIT_FACES`` faces.
+    """
+    edges = np.linalg.norm(np.diff(mesh.triangles[:, [0, 1, 2, 0]], axis=1), axis=-1).max(axis=1)  # (F,)
+    levels = np.ceil(np.log2(np.maximum(edges / max_edge, 1.0))).astype(np.int64)
+    bound = int(np.sum(4.0 ** levels))  # each level splits a face into at most 4
+    if bound > MAX_SPLIT_FACES:
+        raise ObjectSpecError(
+            f"object {name!r}: mesh.max_edge = {max_edge} m would split the mesh into up to {bound} faces: "
+            f"expected at most {MAX_SPLIT_FACES}; raise mesh.max_edge"
+        )
+    vertices, faces, parent = trimesh.remesh.subdivide_to_size(
+        mesh.vertices, mesh.faces, max_edge, max_iter=int(levels.max()) + 1, return_index=True
+    )
+    return trimesh.Trimesh(vertices, faces, process=False), np.asarray(parent, dtype=np.int64)
+
+
+def select_faces(
+    name: str, mesh: trimesh.Trimesh, part: Mapping[str, Any], parent: np.ndarray | None = None
+) -> np.ndarray:
+    """Face ids of the functional part region ``part`` (box, sphere or explicit faces).
+
+    ``parent`` (F,): the face of the unsplit mesh each face comes from (:func:`split_faces`), so that
+    explicit face ids name faces of the mesh as loaded; None: the mesh was not split.
+    """
     centers = mesh.triangles_center
     if "faces" in part:
         ids = np.asarray(list(part["faces"]), dtype=np.int64)
-        if ids.size == 0 or ids.min() < 0 or ids.max() >= len(mesh.faces):
+        n_faces = len(mesh.faces) if parent is None else int(parent.max()) + 1
+        if ids.size == 0 or ids.min() < 0 or ids.max() >= n_faces:
             raise ObjectSpecError(
-                f"object {name!r}: functional_part.faces must be face ids in [0, {len(mesh.faces)})"
+                f"object {name!r}: functional_part.faces must be face ids in [0, {n_faces})"
             )
-        return np.unique(ids)
+        return np.unique(ids) if parent is None else np.nonzero(np.isin(parent, ids))[0]
     if "box" in part:
         box = part["box"]
         c = _vec(name, "functional_part.box.center", box.get("center"))
@@ -174,8 +208,10 @@ def select_faces(name: str, mesh: trimesh.Trimesh, part: Mapping[str, Any]) -> n
             f"object {name!r}: functional_part = {dict(part)!r}: expected a 'box', 'sphere' or 'faces' region"
         )
     if ids.size == 0:
+        hint = "" if parent is not None else "; if the mesh's faces are larger than the part, set object.mesh.max_edge"
         raise ObjectSpecError(
-            f"object {name!r}: the functional part is not on the surface: the region ({where}) contains no mesh face"
+            f"object {name!r}: the functional part is not on the surface: the region ({where}) contains the centre "
+            f"of no mesh face{hint}"
         )
     return ids
 
@@ -210,14 +246,18 @@ def load_object(spec: Mapping[str, Any]) -> ObjectModel:
         trimesh.repair.fix_winding(mesh)
         trimesh.repair.fix_inversion(mesh, multibody=True)
 
+    parent = None
+    if mesh_spec.get("max_edge") is not None:
+        mesh, parent = split_faces(name, mesh, _positive(name, "mesh.max_edge", mesh_spec["max_edge"]))
+
     part = spec.get("functional_part")
     if part is not None:
         if not isinstance(part, Mapping):
             raise ObjectSpecError(f"object {name!r}: functional_part = {part!r}: expected a mapping")
-        faces = select_faces(name, mesh, part)
+        faces = select_faces(name, mesh, part, parent)
     elif gen is not None:
         box = {"box": {"center": gen.part_center, "half_extents": gen.part_half_extents}}
-        faces = select_faces(name, mesh, box)
+        faces = select_faces(name, mesh, box, parent)
     else:
         raise ObjectSpecError(f"object {name!r}: functional_part is missing: expected a box, sphere or faces region")
 

@@ -76,6 +76,56 @@ def test_user_mesh_in_any_format(tmp_path: Path, suffix: str) -> None:
     assert load_object(spec_mm).mesh.volume == pytest.approx(obj.mesh.volume, rel=1e-6)
 
 
+def test_cad_mesh_with_large_faces_is_split_so_a_button_holds_faces(tmp_path: Path) -> None:
+    # A CAD export: a 5 x 3 x 18 cm bar in 12 triangles; the button is a 2 x 2 cm square on its -y side.
+    size = np.array([0.05, 0.03, 0.18])
+    bar = trimesh.creation.box(extents=size)
+    bar.export(tmp_path / "bar.stl")
+    half = np.array([0.01, 0.004, 0.01])
+    center = np.array([0.0, -0.015, 0.05])
+    spec = {
+        "name": "bar",
+        "mesh": {"source": "file", "path": str(tmp_path / "bar.stl")},
+        "functional_part": {"box": {"center": center.tolist(), "half_extents": half.tolist()}},
+        "function_direction": [0, 1, 0],
+        "functional_point": center.tolist(),
+        "functional_finger": "index",
+    }
+    # No face centre lies in the square: the message says what to set.
+    with pytest.raises(ObjectSpecError, match=r"contains the centre of no mesh face; .* set object.mesh.max_edge"):
+        load_object(spec)
+    max_edge = 0.005
+    obj = load_object({**spec, "mesh": {**spec["mesh"], "max_edge": max_edge}})
+    mesh = obj.mesh
+    edges = np.linalg.norm(mesh.vertices[mesh.edges_unique[:, 0]] - mesh.vertices[mesh.edges_unique[:, 1]], axis=1)
+    assert edges.max() <= max_edge + 1e-9
+    # The same solid: volume and area of the bar (closed forms), still watertight.
+    assert mesh.is_watertight
+    assert mesh.volume == pytest.approx(np.prod(size), rel=1e-6)
+    assert mesh.area == pytest.approx(2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2]), rel=1e-6)
+    # The part: faces of the -y side whose centres lie in the square, covering it up to a band of one
+    # face along its border (perimeter x longest edge).
+    part = mesh.triangles_center[obj.functional_faces]
+    assert np.all(np.abs(part - center) <= half + 1e-12)
+    np.testing.assert_allclose(mesh.face_normals[obj.functional_faces], [[0, -1, 0]] * len(part), atol=1e-6)
+    area = float(mesh.area_faces[obj.functional_faces].sum())
+    assert abs(area - 4 * half[0] * half[2]) <= 4 * (half[0] + half[2]) * max_edge
+    # Explicit face ids name the faces of the file: the two triangles of its top become all their pieces.
+    top = np.nonzero(bar.face_normals[:, 2] > 0.5)[0]
+    faces_spec = {**spec, "mesh": {**spec["mesh"], "max_edge": max_edge}, "functional_part": {"faces": top.tolist()},
+                  "function_direction": [0, 0, -1], "functional_point": [0.0, 0.0, size[2] / 2]}
+    by_id = load_object(faces_spec)
+    assert float(by_id.mesh.area_faces[by_id.functional_faces].sum()) == pytest.approx(size[0] * size[1], rel=1e-6)
+    assert np.all(by_id.mesh.face_normals[by_id.functional_faces][:, 2] > 0.999)
+    with pytest.raises(ObjectSpecError, match=r"face ids in \[0, 12\)"):
+        load_object({**faces_spec, "functional_part": {"faces": [12]}})
+    # Too fine a split is refused before it is made; max_edge must be a length.
+    with pytest.raises(ObjectSpecError, match="mesh.max_edge = 0.0001 m would split the mesh into up to"):
+        load_object({**spec, "mesh": {**spec["mesh"], "max_edge": 0.0001}})
+    with pytest.raises(ObjectSpecError, match="mesh.max_edge = -1: expected a positive number"):
+        load_object({**spec, "mesh": {**spec["mesh"], "max_edge": -1}})
+
+
 @pytest.mark.parametrize("name", [o for o in SHIPPED if not o.startswith("ycb")])
 def test_configs_list_every_generator_parameter(name: str) -> None:
     mesh = compose([f"+object={name}"])["object"]["mesh"]

@@ -332,6 +332,18 @@ def test_valid_custom_object_runs(
     assert store_state(store)[1] == [result.outcomes[0].key]
 
 
+def test_custom_button_on_large_faces_needs_the_default_split(meshes: dict[str, Path], tmp_path: Path) -> None:
+    # A 2 x 2 cm button in the middle of the cube's top, whose two triangles have their centres outside it:
+    # the custom config splits faces to 5 mm edges (object.mesh.max_edge), so the part holds faces.
+    button = "{box:{center:[0,0,0.05],half_extents:[0.01,0.01,0.002]}}"
+    args = overrides(tmp_path / "store", *custom_overrides(meshes["box.stl"], part=button), obj="custom")
+    result, _ = run(args)
+    top = result.artifacts["sample"].surface_points[result.artifacts["sample"].surface_functional]
+    assert len(top) > 0 and np.allclose(top[:, 2], BOX_SIZE / 2) and np.all(np.abs(top[:, :2]) <= 0.01 + 0.005)
+    _expect_user_error([*args, "object.mesh.max_edge=null"], ObjectSpecError, "set object.mesh.max_edge",
+                       tmp_path / "store")
+
+
 def test_tagged_run_can_be_repeated(tmp_path: Path) -> None:
     store = tmp_path / "store"
     first, _ = run(overrides(store, "store.tag=v1"))

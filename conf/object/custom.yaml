@@ -8,6 +8,8 @@ mesh:
   source: file
   path: ???                   # OBJ / STL / PLY / GLB, metres (or set scale)
   scale: 1.0
+  max_edge: 0.005             # m: longer edges are split (CAD exports have faces as large as the tool's sides; the
+                              # functional part is the faces whose centres lie in its region); null keeps the faces
 functional_part: ???          # {box: {center, half_extents}} | {sphere: {center, radius}} | {faces: [ids]}
 function_direction: ???       # unit vector the part is pulled / pressed along
 functional_point: ???         # where the fingertip pad meets the part, on its surface
