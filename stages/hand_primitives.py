@@ -1,9 +1,10 @@
-"""Virtual contacts and collision spheres derived from a hand's primitive geoms.
+"""Virtual contacts and collision spheres derived from a hand's primitive and mesh geoms.
 
 DESIGN: what can be derived from geometry is derived, not hand-typed. The
 metadata only says, per body, which side is palmar (a normal in the body frame)
 and how many contacts to put there; the points themselves come from the body's
-collision geoms (capsule, cylinder, box, sphere) as compiled by MuJoCo.
+collision geoms (capsule, cylinder, box, sphere, or a mesh, which MuJoCo
+collides as its convex hull) as compiled by MuJoCo.
 
 Collision spheres cover every collision geom: capsules (and slender cylinders)
 by spheres of their radius r along the axis, boxes and other cylinders by a
@@ -14,6 +15,10 @@ every surface point is within sqrt(1 + (s/2r)^2) - 1 = 3.1 % of r of the
 spheres' union, and at most 3r/4 on box and cylinder grids, where the worst point sits over
 a cell's diagonal: within sqrt(1 + (s/r)^2 / 2) - 1 = 13.2 % of r, away from
 the edges (which the spheres round off with radius r, as on a real palm).
+Mesh hulls get the box rule with the hull's inscribed radius for the thinnest
+half-size, the centres chosen on the hull inset by r until the same 13.2 %
+bound holds (:func:`_mesh_spheres`), and their contacts spread over the hull
+faces facing the palmar normal (:func:`_mesh_side_points`).
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from stages.errors import HandSpecError
 from stages.hand_metadata import ContactSpec, SphereSpec
@@ -32,10 +39,28 @@ _CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
 _CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
 _BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
 _SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
-_NAMES = {_CAPSULE: "capsule", _CYLINDER: "cylinder", _BOX: "box", _SPHERE: "sphere"}
+_MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
+_NAMES = {_CAPSULE: "capsule", _CYLINDER: "cylinder", _BOX: "box", _SPHERE: "sphere", _MESH: "mesh"}
 
 SPACING_PER_RADIUS = 0.5  # sphere centre spacing / radius along capsules and cylinders
 BOX_SPACING_PER_RADIUS = 0.75  # coarser on boxes (palms), whose 2-D grids hold many spheres
+#: Mesh geoms: the sphere radius is this fraction of the box rule's, so that the inset hull the centres lie
+#: on keeps a little volume (at the hull's inscribed radius it would be a point or a flat piece).
+MESH_INSET_FRACTION = 0.99
+#: Mesh geoms: grid step on the inset hull, and how far the hull's surface may be outside the spheres there,
+#: in sphere radii (0.082 + 0.05 = 0.132, the box grids' bound).
+MESH_GRID = 0.05
+MESH_COVER = 0.082
+#: A mesh hull is slender (spheres of its inscribed radius, as capsules) when its two smaller half-extents
+#: are at most this many inscribed radii (a round or square cross-section: 1 and about 1.41) and its
+#: largest is at least two.
+MESH_SLENDER = 1.5
+#: Mesh geoms: lattice cell of the first sphere centres, in sphere radii (a square grid of 0.55 r leaves every
+#: point within 0.39 r of a corner; MESH_COVER allows sqrt(1.082^2 - 1) = 0.41 r).
+MESH_LATTICE = 0.55
+#: Mesh geoms' contacts sit on hull faces whose normal is within this angle of the palmar normal.
+MESH_SIDE_DEG = 30.0
+LLOYD_ITERATIONS = 20
 
 
 @dataclass(frozen=True)
@@ -64,6 +89,131 @@ def collision_geoms(model: mujoco.MjModel, body: int) -> list[int]:
         if int(model.geom_bodyid[g]) == body
         and (int(model.geom_contype[g]) or int(model.geom_conaffinity[g]))
     ]
+
+
+def mesh_hull(model: mujoco.MjModel, g: int) -> ConvexHull:
+    """The convex hull of mesh geom ``g``'s vertices in the geom frame (MuJoCo collides a mesh as its hull).
+
+    Raises:
+        HandSpecError: the mesh is flat (its hull has no volume).
+    """
+    m = int(model.geom_dataid[g])
+    a, n = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
+    try:
+        return ConvexHull(np.asarray(model.mesh_vert[a : a + n], dtype=np.float64))
+    except QhullError:
+        raise HandSpecError(
+            f"collision mesh {model.mesh(m).name!r} of geom {model.geom(g).name or g!r} is flat: "
+            "expected a solid (or explicit collision_spheres for its body)"
+        ) from None
+
+
+def _half_sizes(model: mujoco.MjModel, g: int) -> np.ndarray:
+    """Half sizes of geom ``g`` along its frame's axes: the primitive's sizes, a mesh hull's bounding box."""
+    if int(model.geom_type[g]) == _MESH:
+        v = mesh_hull(model, g).points
+        return 0.5 * (v.max(axis=0) - v.min(axis=0))
+    return np.asarray(model.geom_size[g], dtype=np.float64)
+
+
+def _triangle_grid(corners: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on triangles ``corners`` (F, 3, 3), and the triangle (P,) each is on: on each, the grid of
+    parallelograms spanned from its widest corner by steps of at most ``h`` along its two edges there.
+
+    A cell's longer diagonal is at most 2 h sin(theta / 2) for the corner's angle theta (at least 60
+    degrees), so every point of a triangle is within h of a grid point; slivers get few points, as
+    their short edge is one of the two.
+    """
+    points, owner = [], []
+    for t, tri in enumerate(corners):
+        e = [np.linalg.norm(tri[(k + 1) % 3] - tri[(k + 2) % 3]) for k in range(3)]  # e[k]: opposite corner k
+        k = int(np.argmax(e))  # the widest corner faces the longest edge
+        a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+        nb = max(1, math.ceil(float(np.linalg.norm(b - a)) / h - 1e-9))
+        nc = max(1, math.ceil(float(np.linalg.norm(c - a)) / h - 1e-9))
+        i, j = np.nonzero(np.add.outer(np.arange(nb + 1) / nb, np.arange(nc + 1) / nc) <= 1.0 + 1e-12)
+        points.append(a + np.outer(i / nb, b - a) + np.outer(j / nc, c - a))
+        owner.append(np.full(len(i), t))
+    return np.concatenate(points), np.concatenate(owner)
+
+
+def _farthest_points(points: np.ndarray, start: int, k: int | None = None, spacing: float = 0.0) -> np.ndarray:
+    """Indices chosen by farthest-point sampling from ``start``: ``k`` of them, or (k None) until every point
+    is within ``spacing`` of a chosen one."""
+    picked = [start]
+    gap = np.linalg.norm(points - points[start], axis=1)
+    while (len(picked) < k) if k is not None else (float(gap.max()) > spacing):
+        j = int(np.argmax(gap))
+        picked.append(j)
+        gap = np.minimum(gap, np.linalg.norm(points - points[j], axis=1))
+    return np.asarray(picked)
+
+
+def _mesh_side_points(hull: ConvexHull, d: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` points and outward normals on the side of a mesh hull facing ``d`` (geom frame).
+
+    The side: the hull faces whose normal is within ``MESH_SIDE_DEG`` of d (the face closest to d if none).
+    The points spread over it as the primitives' grids do: the centres of ``k`` cells of equal area
+    (Lloyd's iterations over a grid on its faces, cells of about a fortieth of the hull's size, from a
+    farthest-point start), each moved to the nearest grid point so that it lies on the surface.
+    """
+    normals = hull.equations[:, :3]
+    cos = normals @ d
+    side = np.nonzero(cos >= min(math.cos(math.radians(MESH_SIDE_DEG)), float(cos.max())))[0]
+    size = float(np.linalg.norm(hull.points.max(axis=0) - hull.points.min(axis=0)))
+    points, owner = _triangle_grid(hull.points[hull.simplices[side]], size / 40)
+    start = int(np.argmin(np.linalg.norm(points - points.mean(axis=0), axis=1)))
+    centres = points[_farthest_points(points, start, k=k)]
+    for _ in range(LLOYD_ITERATIONS):
+        cell = np.argmin(np.linalg.norm(points[:, None] - centres[None], axis=2), axis=1)
+        centres = np.stack([points[cell == i].mean(axis=0) if np.any(cell == i) else centres[i] for i in range(k)])
+    picked = np.argmin(np.linalg.norm(points[:, None] - centres[None], axis=2), axis=0)
+    return points[picked], normals[side[owner[picked]]]
+
+
+def _mesh_spheres(hull: ConvexHull) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (k, 3), radii (k,), geom frame) inside a mesh hull, covering it like a box's shell.
+
+    The radius r: for a slender hull (its two smaller half-extents at most ``MESH_SLENDER`` times its
+    inscribed radius r_in, the Chebyshev centre's, by LP, and its largest at least 2 r_in) r_in, as a
+    capsule's; otherwise the rule for boxes (:func:`_solid_radius`) with r_in for the thinnest
+    half-size; either times ``MESH_INSET_FRACTION``. The centres lie on the surface of the hull inset
+    by r (its facets moved inward: the distance from a point inside a convex polytope to its boundary
+    is the smallest distance to a facet plane, so no sphere reaches outside the hull). Each point c of
+    a grid on that surface (steps ``MESH_GRID`` r) stands for the hull's surface point c + r n above it
+    (n the inset face's normal); centres are added greedily at grid points whose surface point is still
+    more than ``MESH_COVER`` r outside the spheres so far, first one per cell of a cubic lattice (about
+    a box grid), then wherever gaps remain. Away from the edges (rounded off with radius r) the hull's
+    surface is then within (MESH_COVER + MESH_GRID) r of the spheres' union: 13.2 % of r, the bound of
+    the box grids.
+    """
+    A, b = hull.equations[:, :3], hull.equations[:, 3]  # A x + b <= 0 inside, rows of A unit
+    lp = linprog(np.array([0.0, 0.0, 0.0, -1.0]), A_ub=np.c_[A, np.ones(len(A))], b_ub=-b,
+                 bounds=[(None, None)] * 3 + [(0.0, None)], method="highs")
+    centre, r_in = lp.x[:3], float(lp.x[3])
+    half = np.sort(0.5 * (hull.points.max(axis=0) - hull.points.min(axis=0)))  # MuJoCo aligns meshes to their
+    slender = half[1] <= MESH_SLENDER * r_in and half[2] >= 2 * r_in  # principal axes: a rod, as a capsule
+    r = MESH_INSET_FRACTION * (r_in if slender else min(r_in, max(float(half[2]) / 4, MAX_SOLID_SPHERE)))
+    inner = ConvexHull(HalfspaceIntersection(np.c_[A, b + r], centre).intersections)
+    h = MESH_GRID * r
+    c, owner = _triangle_grid(inner.points[inner.simplices], h)
+    p = c + r * inner.equations[owner, :3]  # the hull's surface above each grid point
+    # Candidates in order: per cell of a cubic lattice of MESH_LATTICE radii, the grid point nearest the
+    # cell's centre (about a box grid's spacing on each face), then every other grid point to fill gaps.
+    cell = np.floor(c / (MESH_LATTICE * r)).astype(np.int64)
+    offset = np.linalg.norm(c - (cell + 0.5) * MESH_LATTICE * r, axis=1)
+    by_cell = np.lexsort((offset, *cell.T[::-1]))
+    first = np.r_[True, np.any(np.diff(cell[by_cell], axis=0) != 0, axis=1)]
+    reps = by_cell[first]
+    order = np.concatenate([reps, np.setdiff1d(np.arange(len(c)), reps)])
+    near = cKDTree(p)
+    covered = np.zeros(len(p), dtype=bool)
+    picked = []
+    for i in order:
+        if not covered[i]:
+            picked.append(i)
+            covered[near.query_ball_point(c[i], (1.0 + MESH_COVER) * r)] = True
+    return c[picked], np.full(len(picked), r)
 
 
 def _grid(k: int, half_u: float, half_v: float) -> np.ndarray:
@@ -134,12 +284,15 @@ def derive_contacts(
             geoms = [names[g] for g in spec.geoms]
         geoms = [g for g in geoms if int(model.geom_type[g]) in _NAMES]
         if not geoms:
-            raise HandSpecError(f"contacts.{spec.body}: the body has no primitive collision geom")
-        # Place all of the body's contacts on the primitive whose facing side is widest.
-        g = max(geoms, key=lambda g: float(np.prod(np.sort(model.geom_size[g])[-2:])))
+            raise HandSpecError(f"contacts.{spec.body}: the body has no primitive or mesh collision geom")
+        # Place all of the body's contacts on the geom whose facing side is widest.
+        g = max(geoms, key=lambda g: float(np.prod(np.sort(_half_sizes(model, g))[-2:])))
         R = quat_to_matrix_np(model.geom_quat[g])
         d_geom = R.T @ spec.normal
-        p, n = _side_points(int(model.geom_type[g]), model.geom_size[g], d_geom, spec.count)
+        if int(model.geom_type[g]) == _MESH:
+            p, n = _mesh_side_points(mesh_hull(model, g), d_geom, spec.count)
+        else:
+            p, n = _side_points(int(model.geom_type[g]), model.geom_size[g], d_geom, spec.count)
         points.append(p @ R.T + model.geom_pos[g])
         normals.append(n @ R.T)
         bodies.append(np.full(spec.count, b))
@@ -222,8 +375,12 @@ def derive_spheres(
 ) -> BodySpheres:
     """Collision spheres for every collision geom, plus the metadata's explicit spheres.
 
+    Mesh geoms get spheres inside their convex hull (:func:`_mesh_spheres`) unless their body has
+    explicit spheres, which then stand for its meshes.
+
     Raises:
-        HandSpecError: a collision geom is not a primitive and its body has no explicit spheres.
+        HandSpecError: a collision geom is neither a primitive nor a mesh and its body has no explicit
+            spheres, or a mesh is flat.
     """
     explicit_bodies = set()
     bodies, centers, radii = [], [], []
@@ -239,15 +396,17 @@ def derive_spheres(
         if b == 0 or not (int(model.geom_contype[g]) or int(model.geom_conaffinity[g])):
             continue
         gtype = int(model.geom_type[g])
+        if gtype == _MESH and b in explicit_bodies:
+            continue  # the metadata's spheres stand for the body's meshes
         if gtype not in _NAMES:
             if b in explicit_bodies:
                 continue
             raise HandSpecError(
                 f"collision geom {model.geom(g).name or g!r} of body {model.body(b).name!r} is of "
-                f"MuJoCo type {gtype}: expected capsule, cylinder, box or sphere, or explicit "
+                f"MuJoCo type {gtype}: expected capsule, cylinder, box, sphere or mesh, or explicit "
                 "collision_spheres for that body in the metadata"
             )
-        c, r = _spheres_of(gtype, model.geom_size[g])
+        c, r = _mesh_spheres(mesh_hull(model, g)) if gtype == _MESH else _spheres_of(gtype, model.geom_size[g])
         R = quat_to_matrix_np(model.geom_quat[g])
         centers.append(c @ R.T + model.geom_pos[g])
         radii.append(r)

@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import torch
+import trimesh
 
 from pipeline.config import PROJECT_ROOT
 from stages.errors import HandSpecError
@@ -293,7 +294,103 @@ def test_bad_metadata_gives_one_line_error(tmp_path: Path, replace: tuple[str, s
     assert needle in msg and "\n" not in msg
 
 
-def test_mesh_collision_geom_needs_explicit_spheres(tmp_path: Path) -> None:
+def _hex_prism(r: float, h: float) -> str:
+    """MJCF vertex text of a hexagonal prism (circumradius r, length h along z): its hull is the mesh."""
+    a = np.arange(6) * np.pi / 3
+    ring = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+    v = np.concatenate([np.c_[ring, np.zeros(6)], np.c_[ring, np.full(6, h)]])
+    return " ".join(f"{x:.6f}" for x in v.ravel())
+
+
+MESH_HAND = f"""\
+<mujoco><asset>
+  <mesh name="palm" vertex="-0.04 -0.02 -0.02 0.04 -0.02 -0.02 -0.04 0.02 -0.02 0.04 0.02 -0.02
+                            -0.04 -0.02 0 0.04 -0.02 0 -0.04 0.02 0 0.04 0.02 0"/>
+  <mesh name="prox" vertex="{_hex_prism(0.008, 0.05)}"/>
+  <mesh name="dist" vertex="{_hex_prism(0.007, 0.04)}"/>
+</asset>
+<worldbody><body name="base"><geom type="mesh" mesh="palm"/>
+  <body name="l_prox" pos="0.03 0 0"><joint name="l_j1" axis="0 1 0" range="-1 0.5"/><geom type="mesh" mesh="prox"/>
+    <body name="l_dist" pos="0 0 0.05"><joint name="l_j2" axis="0 1 0" range="-1.2 0.3"/>
+      <geom type="mesh" mesh="dist" euler="0 0 0.3"/></body>
+  </body>
+  <body name="r_prox" pos="-0.03 0 0"><joint name="r_j1" axis="0 -1 0" range="-1 0.5"/><geom type="mesh" mesh="prox"/></body>
+</body></worldbody></mujoco>"""
+
+MESH_HAND_META = """\
+name: meshy
+model: hand.xml
+palm: {body: base, point: [0, 0, 0], approach: [0, 0, 1]}
+fingers:
+  left: {joints: [l_j1, l_j2], pad: {body: l_dist, point: [-0.007, 0, 0.03], normal: [-1, 0, 0]}}
+  right: {joints: [r_j1], pad: {body: r_prox, point: [0.008, 0, 0.04], normal: [1, 0, 0]}}
+contacts:
+  base: {normal: [0, 0, 1], count: 4}
+  l_dist: {normal: [-1, 0, 0], count: 2}
+  r_prox: {normal: [1, 0, 0], count: 3}
+"""
+
+
+def _geom_mesh(m: mujoco.MjModel, g: int) -> trimesh.Trimesh:
+    """Mesh geom ``g`` as MuJoCo compiled it (its vertices and faces, geom frame)."""
+    k = int(m.geom_dataid[g])
+    v = m.mesh_vert[m.mesh_vertadr[k] : m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+    f = m.mesh_face[m.mesh_faceadr[k] : m.mesh_faceadr[k] + m.mesh_facenum[k]]
+    return trimesh.Trimesh(np.asarray(v, dtype=np.float64), np.asarray(f), process=False)
+
+
+def test_mesh_collision_geoms_get_spheres_inside_and_contacts_on_their_palmar_side(tmp_path: Path) -> None:
+    (tmp_path / "hand.xml").write_text(MESH_HAND)
+    (tmp_path / "grasp.yaml").write_text(MESH_HAND_META)
+    hand = HandModel.load(tmp_path / "grasp.yaml")
+    m = hand.mj_model
+    centers, radii, bodies = hand.sphere_center.numpy(), hand.sphere_radius.numpy(), hand.sphere_body.numpy()
+    rng = np.random.default_rng(0)
+    covered = 0
+    for g in range(m.ngeom):
+        b = int(m.geom_bodyid[g])
+        mine = bodies == b
+        assert 0 < mine.sum() < 120
+        mesh = _geom_mesh(m, g)
+        c = _geom_frame(m, g, centers[mine])
+        r = radii[mine]
+        assert np.ptp(r) == 0
+        # Inside: every sphere at least its radius inside the mesh (trimesh's signed distance, positive inside).
+        assert np.all(trimesh.proximity.signed_distance(mesh, c) >= r - 1e-9)
+        # Covering: surface points where a ball of radius r fits inside the mesh touching them (not in the
+        # edges and corners, which the spheres round off with their radius) are within 13.2 % of r of the
+        # spheres' union, as on the box grids.
+        x, face = trimesh.sample.sample_surface(mesh, 4000, seed=int(rng.integers(1 << 30)))
+        fits = trimesh.proximity.signed_distance(mesh, x - r[0] * mesh.face_normals[face]) >= r[0] - 1e-9
+        gap = (np.linalg.norm(x[fits][:, None] - c[None], axis=2) - r[None]).min(axis=1)
+        assert gap.max(initial=0.0) <= 0.132 * r[0] + 1e-9, (m.geom(g).name, gap.max() / r[0])
+        covered += int(fits.sum())
+        # Along the links (hexagonal prisms along their body's z), the spheres' union holds the axis.
+        if m.body(b).name != "base":
+            length = 0.05 if m.body(b).name.endswith("prox") else 0.04
+            axis = np.c_[np.zeros((50, 2)), np.linspace(r[0], length - r[0], 50)]
+            assert np.all((np.linalg.norm(axis[:, None] - centers[mine][None], axis=2) - r[None]).min(axis=1) < 0)
+    assert covered > 200
+    # Contacts: on the mesh, facing the metadata's side within 30 degrees, the mesh's normal there, spread out.
+    derived = ~hand.contact_is_pad.numpy()
+    for spec in hand.meta.contacts:
+        b = hand.tree.body_index(spec.body)
+        (g,) = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b]
+        mine = derived & (hand.contact_body.numpy() == b)
+        assert mine.sum() == spec.count
+        mesh = _geom_mesh(m, g)
+        p = _geom_frame(m, g, hand.contact_point.numpy()[mine])
+        R = quat_to_matrix_np(m.geom_quat[g])
+        normal = hand.contact_normal.numpy()[mine] @ R  # geom frame
+        closest, dist, tri = trimesh.proximity.closest_point(mesh, p)
+        assert dist.max() < 1e-9
+        np.testing.assert_allclose(normal, mesh.face_normals[tri], atol=1e-9)
+        assert np.all(hand.contact_normal.numpy()[mine] @ spec.normal >= np.cos(np.radians(30)) - 1e-4)  # float32 vertices
+        spread = np.linalg.norm(p[:, None] - p[None], axis=2)[np.triu_indices(len(p), 1)]
+        assert spread.min() > 0.005
+
+
+def test_mesh_collision_geom_spheres_yield_to_explicit_ones_and_a_flat_mesh_fails(tmp_path: Path) -> None:
     xml = textwrap.dedent("""\
         <mujoco><asset><mesh name="m" vertex="0 0 0 0.01 0 0 0 0.01 0 0 0 0.01"/></asset>
         <worldbody><body name="palm"><geom type="box" size="0.02 0.02 0.005"/>
@@ -303,8 +400,19 @@ def test_mesh_collision_geom_needs_explicit_spheres(tmp_path: Path) -> None:
     meta = "name: h\nmodel: h.xml\npalm: {body: palm, point: [0,0,0.005], approach: [0,0,1]}\n" \
         "fingers: {f: {joints: [j], pad: {body: f, point: [0,0,0.01], normal: [0,-1,0]}}}\n"
     (tmp_path / "h.yaml").write_text(meta)
-    with pytest.raises(HandSpecError, match="explicit collision_spheres"):
-        HandModel.load(tmp_path / "h.yaml")
-    (tmp_path / "h.yaml").write_text(meta + "collision_spheres: [{body: f, center: [0.003, 0.003, 0.003], radius: 0.004}]\n")
+    hand = HandModel.load(tmp_path / "h.yaml")  # the tetrahedron gets spheres of its own
+    f = hand.tree.body_index("f")
+    tetra = trimesh.Trimesh([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
+                            [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    mine = hand.sphere_body.numpy() == f
+    assert mine.sum() > 0  # body frame = the vertices' frame: inside the tetrahedron by at least their radius
+    depth = trimesh.proximity.signed_distance(tetra, hand.sphere_center.numpy()[mine])
+    assert np.all(depth >= hand.sphere_radius.numpy()[mine] - 1e-9)
+    (tmp_path / "h.yaml").write_text(meta + "collision_spheres: [{body: f, center: [0.003, 0.003, 0.003], radius: 0.002}]\n")
     hand = HandModel.load(tmp_path / "h.yaml")
-    assert hand.sphere_radius.numpy().tolist().count(0.004) == 1
+    assert hand.sphere_radius.numpy()[hand.sphere_body.numpy() == f].tolist() == [0.002]
+    # A flat mesh has no hull: MuJoCo refuses it, and the message says so in one line.
+    (tmp_path / "h.xml").write_text(xml.replace("0 0 0 0.01 0 0 0 0.01 0 0 0 0.01", "0 0 0 0.01 0 0 0 0.01 0 0.01 0.01 0"))
+    (tmp_path / "h.yaml").write_text(meta)
+    with pytest.raises(HandSpecError, match="does not compile in MuJoCo: .*coplanar"):
+        HandModel.load(tmp_path / "h.yaml")
