@@ -81,7 +81,8 @@ def machine_line(records: Sequence[dict[str, Any]]) -> str:
         return "(the runs recorded no machine information)"
     loads = [m["load_average_1min"] for m in machines]
     dates = sorted(m["created"] for m in machines)
-    hosts = sorted({f"{m['host']} ({m['cpus']} CPUs)" for m in machines})
+    hosts = sorted({f"{m['host']} ({m['cpus']} CPUs" + (f", {m['cpu']}, {m['cpu_capability']}" if "cpu" in m else "")
+                    + ")" for m in machines})
     codes = sorted({m["code_version"][:12] + ("+dirty" if m["code_version"].endswith("+dirty") else "")
                     for m in machines})
     return (

@@ -99,6 +99,24 @@ def object_facets(obj: ObjectModel) -> dict[str, str]:
     }
 
 
+def processor() -> dict[str, str]:
+    """The processor's model name and the vector instruction set torch's CPU kernels use on it.
+
+    Floating-point results can differ between processors (torch picks its kernels by instruction set,
+    e.g. AVX2 or AVX512), and the planner's annealing can turn a last-bit difference into other grasps
+    (README, "Reproducing the figures"), so runs and stored results record both.
+    """
+    import torch
+
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            name = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), name)
+    except OSError:
+        pass
+    return {"cpu": name, "cpu_capability": str(torch.backends.cpu.get_cpu_capability())}
+
+
 def code_version() -> str:
     """The project's git commit (with ``+dirty`` for uncommitted changes), or its package version."""
     try:
@@ -217,6 +235,7 @@ def run_pipeline(
                     "wall_time_s": seconds,
                     "created": datetime.now(UTC).isoformat(),
                     "host": socket.gethostname(),
+                    **processor(),
                 },
             )
             status = "computed"
@@ -409,6 +428,7 @@ def summary_record(result: RunResult, obj: ObjectModel, hand: HandModel | None) 
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "host": socket.gethostname(),
             "cpus": os.cpu_count(),
+            **processor(),
             "load_average_1min": round(os.getloadavg()[0], 2),
             "code_version": code_version(),
         },

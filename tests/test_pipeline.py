@@ -8,6 +8,7 @@ Every error case checks that the store (which already holds a result) is unchang
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 from conftest import (
     BOX_SIZE,
@@ -29,6 +31,7 @@ from conftest import (
 
 from pipeline.config import compose
 from pipeline.runner import run_pipeline
+from pipeline.store import ArtifactStore
 from stages.errors import ConfigError, ObjectSpecError, UserInputError
 
 EXIT_USER_ERROR = 2
@@ -107,6 +110,11 @@ def test_cli_runs_then_hits_cache(tmp_path: Path) -> None:
     assert f"run folder {run_dir}" in first.stdout
     summary = (run_dir / "summary.md").read_text()
     assert summary.startswith("# Run: ycb_drill x shadow")
+    # Where it ran, down to the instruction set torch's kernels use (results can differ across them).
+    machine = json.loads((run_dir / "summary.json").read_text())["machine"]
+    provenance = ArtifactStore(store).provenance("sample", key)
+    for record in (machine, provenance):
+        assert record["cpu_capability"] == torch.backends.cpu.get_cpu_capability() and record["cpu"]
     assert "| sample | computed |" in summary and key in summary and str(store.resolve()) in summary
     assert not (tmp_path / "outputs").exists()  # nothing went to the default folders
 

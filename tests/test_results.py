@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import SMALL
 
 from pipeline.results import BEGIN, END, main, replace_between_markers, results_markdown
@@ -49,7 +50,8 @@ def test_run_table_matches_the_store(sweep: tuple[Path, Path]) -> None:
     assert cells[3] == f"{record['stages'][1]['seconds']:.2f}"
     stopped = [line for line in md.splitlines() if "stopped:" in line]
     assert len(stopped) == 1 and stopped[0].startswith("| aerosol | barrett | stopped: ")
-    assert "runs on" in md and f"({os.cpu_count()} CPUs)" in md and "load average" in md
+    cpu = f"{record['machine']['cpu']}, {torch.backends.cpu.get_cpu_capability()}"
+    assert "runs on" in md and f"({os.cpu_count()} CPUs, {cpu})" in md and "load average" in md
 
 
 def test_run_table_names_extra_attempts() -> None:
