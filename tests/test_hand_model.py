@@ -317,18 +317,9 @@ MESH_HAND = f"""\
   <body name="r_prox" pos="-0.03 0 0"><joint name="r_j1" axis="0 -1 0" range="-1 0.5"/><geom type="mesh" mesh="prox"/></body>
 </body></worldbody></mujoco>"""
 
-MESH_HAND_META = """\
-name: meshy
-model: hand.xml
-palm: {body: base, point: [0, 0, 0], approach: [0, 0, 1]}
-fingers:
-  left: {joints: [l_j1, l_j2], pad: {body: l_dist, point: [-0.007, 0, 0.03], normal: [-1, 0, 0]}}
-  right: {joints: [r_j1], pad: {body: r_prox, point: [0.008, 0, 0.04], normal: [1, 0, 0]}}
-contacts:
-  base: {normal: [0, 0, 1], count: 4}
-  l_dist: {normal: [-1, 0, 0], count: 2}
-  r_prox: {normal: [1, 0, 0], count: 3}
-"""
+# The URDF hand's metadata, for the same links as meshes (three contacts on the right link).
+MESH_HAND_META = URDF_META.replace("name: two_finger\nmodel: two_finger.urdf", "name: meshy\nmodel: hand.xml").replace(
+    "r_prox: {normal: [1, 0, 0], count: 2}", "r_prox: {normal: [1, 0, 0], count: 3}")
 
 
 def _geom_mesh(m: mujoco.MjModel, g: int) -> trimesh.Trimesh:
