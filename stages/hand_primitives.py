@@ -120,9 +120,9 @@ def _triangle_grid(corners: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarra
     """Points on triangles ``corners`` (F, 3, 3), and the triangle (P,) each is on: on each, the grid of
     parallelograms spanned from its widest corner by steps of at most ``h`` along its two edges there.
 
-    A cell's longer diagonal is at most 2 h sin(theta / 2) for the corner's angle theta (at least 60
-    degrees), so every point of a triangle is within h of a grid point; slivers get few points, as
-    their short edge is one of the two.
+    Half a cell's longer diagonal is at most h max(cos, sin)(theta / 2) <= h for the corner's angle
+    theta, and the far edge gets points of its own at most h apart, so every point of a triangle is
+    within about h of a grid point; slivers get few points, as their short edge is one of the two.
     """
     points, owner = [], []
     for t, tri in enumerate(corners):
@@ -132,17 +132,17 @@ def _triangle_grid(corners: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarra
         nb = max(1, math.ceil(float(np.linalg.norm(b - a)) / h - 1e-9))
         nc = max(1, math.ceil(float(np.linalg.norm(c - a)) / h - 1e-9))
         i, j = np.nonzero(np.add.outer(np.arange(nb + 1) / nb, np.arange(nc + 1) / nc) <= 1.0 + 1e-12)
-        points.append(a + np.outer(i / nb, b - a) + np.outer(j / nc, c - a))
-        owner.append(np.full(len(i), t))
+        edge = np.linspace(0.0, 1.0, max(1, math.ceil(float(e[k]) / h - 1e-9)) + 1)[:, None]
+        points += [a + np.outer(i / nb, b - a) + np.outer(j / nc, c - a), b + edge * (c - b)]
+        owner.append(np.full(len(i) + len(edge), t))
     return np.concatenate(points), np.concatenate(owner)
 
 
-def _farthest_points(points: np.ndarray, start: int, k: int | None = None, spacing: float = 0.0) -> np.ndarray:
-    """Indices chosen by farthest-point sampling from ``start``: ``k`` of them, or (k None) until every point
-    is within ``spacing`` of a chosen one."""
+def _farthest_points(points: np.ndarray, start: int, k: int) -> np.ndarray:
+    """Indices (k,) of ``points`` chosen by farthest-point sampling from index ``start``."""
     picked = [start]
     gap = np.linalg.norm(points - points[start], axis=1)
-    while (len(picked) < k) if k is not None else (float(gap.max()) > spacing):
+    while len(picked) < k:
         j = int(np.argmax(gap))
         picked.append(j)
         gap = np.minimum(gap, np.linalg.norm(points - points[j], axis=1))
@@ -163,7 +163,7 @@ def _mesh_side_points(hull: ConvexHull, d: np.ndarray, k: int) -> tuple[np.ndarr
     size = float(np.linalg.norm(hull.points.max(axis=0) - hull.points.min(axis=0)))
     points, owner = _triangle_grid(hull.points[hull.simplices[side]], size / 40)
     start = int(np.argmin(np.linalg.norm(points - points.mean(axis=0), axis=1)))
-    centres = points[_farthest_points(points, start, k=k)]
+    centres = points[_farthest_points(points, start, k)]
     for _ in range(LLOYD_ITERATIONS):
         cell = np.argmin(np.linalg.norm(points[:, None] - centres[None], axis=2), axis=1)
         centres = np.stack([points[cell == i].mean(axis=0) if np.any(cell == i) else centres[i] for i in range(k)])
