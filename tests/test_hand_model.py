@@ -381,6 +381,30 @@ def test_mesh_collision_geoms_get_spheres_inside_and_contacts_on_their_palmar_si
         assert spread.min() > 0.005
 
 
+def test_urdf_hand_with_stl_collision_meshes(tmp_path: Path) -> None:
+    # The URDF hand above with its links as STL files, as published hands come: spheres inside each file's mesh.
+    shapes = {"base": trimesh.creation.box(extents=[0.08, 0.04, 0.02]),
+              "prox": trimesh.creation.capsule(height=0.034, radius=0.008),
+              "dist": trimesh.creation.capsule(height=0.026, radius=0.007)}
+    for name, mesh in shapes.items():
+        mesh.export(tmp_path / f"{name}.stl")
+    urdf = URDF.replace('<box size="0.08 0.04 0.02"/>', '<mesh filename="base.stl"/>')
+    urdf = urdf.replace('<cylinder radius="0.008" length="0.05"/>', '<mesh filename="prox.stl"/>')
+    urdf = urdf.replace('<cylinder radius="0.007" length="0.04"/>', '<mesh filename="dist.stl"/>')
+    assert urdf.count("<mesh filename") == 4
+    (tmp_path / "two_finger.urdf").write_text(urdf)
+    (tmp_path / "grasp.yaml").write_text(URDF_META)
+    hand = HandModel.load(tmp_path / "grasp.yaml")
+    offsets = {"base": (0, 0, -0.01), "l_prox": (0, 0, 0.025), "l_dist": (0, 0, 0.02), "r_prox": (0, 0, 0.025)}
+    files = {"base": "base", "l_prox": "prox", "l_dist": "dist", "r_prox": "prox"}
+    for link, offset in offsets.items():
+        mine = hand.sphere_body.numpy() == hand.tree.body_index(link)
+        assert mine.sum() > 0
+        centres = hand.sphere_center.numpy()[mine] - np.asarray(offset)  # the file's frame
+        depth = trimesh.proximity.signed_distance(shapes[files[link]], centres)
+        assert np.all(depth >= hand.sphere_radius.numpy()[mine] - 1e-6)  # the STL stores float32 vertices
+
+
 def test_mesh_collision_geom_spheres_yield_to_explicit_ones_and_a_flat_mesh_fails(tmp_path: Path) -> None:
     xml = textwrap.dedent("""\
         <mujoco><asset><mesh name="m" vertex="0 0 0 0.01 0 0 0 0.01 0 0 0 0.01"/></asset>
