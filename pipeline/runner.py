@@ -10,6 +10,7 @@ results are.
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import json
 import os
@@ -99,12 +100,14 @@ def object_facets(obj: ObjectModel) -> dict[str, str]:
     }
 
 
+@functools.cache
 def processor() -> dict[str, str]:
     """The processor's model name and the vector instruction set torch's CPU kernels use on it.
 
     Floating-point results can differ between processors (torch picks its kernels by instruction set,
     e.g. AVX2 or AVX512), and the planner's annealing can turn a last-bit difference into other grasps
-    (README, "Reproducing the figures"), so runs and stored results record both.
+    (README, "Reproducing the figures on another processor"), so runs and stored results record both
+    (read once per process; callers copy the mapping).
     """
     import torch
 
