@@ -44,8 +44,8 @@ _NAMES = {_CAPSULE: "capsule", _CYLINDER: "cylinder", _BOX: "box", _SPHERE: "sph
 
 SPACING_PER_RADIUS = 0.5  # sphere centre spacing / radius along capsules and cylinders
 BOX_SPACING_PER_RADIUS = 0.75  # coarser on boxes (palms), whose 2-D grids hold many spheres
-#: Mesh geoms: the sphere radius is this fraction of the box rule's, so that the inset hull the centres lie
-#: on keeps a little volume (at the hull's inscribed radius it would be a point or a flat piece).
+#: Mesh geoms: the sphere radius is this fraction of the box (or rod) rule's, so that the inset hull the
+#: centres lie on keeps a little volume (at the hull's inscribed radius it would be a point or a flat piece).
 MESH_INSET_FRACTION = 0.99
 #: Mesh geoms: grid step on the inset hull, and how far the hull's surface may be outside the spheres there,
 #: in sphere radii (0.082 + 0.05 = 0.132, the box grids' bound).
@@ -108,11 +108,10 @@ def mesh_hull(model: mujoco.MjModel, g: int) -> ConvexHull:
         ) from None
 
 
-def _half_sizes(model: mujoco.MjModel, g: int) -> np.ndarray:
-    """Half sizes of geom ``g`` along its frame's axes: the primitive's sizes, a mesh hull's bounding box."""
-    if int(model.geom_type[g]) == _MESH:
-        v = mesh_hull(model, g).points
-        return 0.5 * (v.max(axis=0) - v.min(axis=0))
+def _half_sizes(model: mujoco.MjModel, g: int, hull: ConvexHull | None) -> np.ndarray:
+    """Half sizes of geom ``g`` along its frame's axes: the primitive's sizes, or its mesh ``hull``'s bounding box."""
+    if hull is not None:
+        return 0.5 * (hull.points.max(axis=0) - hull.points.min(axis=0))
     return np.asarray(model.geom_size[g], dtype=np.float64)
 
 
@@ -286,11 +285,12 @@ def derive_contacts(
         if not geoms:
             raise HandSpecError(f"contacts.{spec.body}: the body has no primitive or mesh collision geom")
         # Place all of the body's contacts on the geom whose facing side is widest.
-        g = max(geoms, key=lambda g: float(np.prod(np.sort(_half_sizes(model, g))[-2:])))
+        hulls = {g: mesh_hull(model, g) if int(model.geom_type[g]) == _MESH else None for g in geoms}
+        g = max(geoms, key=lambda g: float(np.prod(np.sort(_half_sizes(model, g, hulls[g]))[-2:])))
         R = quat_to_matrix_np(model.geom_quat[g])
         d_geom = R.T @ spec.normal
-        if int(model.geom_type[g]) == _MESH:
-            p, n = _mesh_side_points(mesh_hull(model, g), d_geom, spec.count)
+        if hulls[g] is not None:
+            p, n = _mesh_side_points(hulls[g], d_geom, spec.count)
         else:
             p, n = _side_points(int(model.geom_type[g]), model.geom_size[g], d_geom, spec.count)
         points.append(p @ R.T + model.geom_pos[g])
