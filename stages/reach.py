@@ -104,7 +104,8 @@ class ReachParams:
         penetration_tolerance: allowed collision-sphere depth, metres.
         orientation_weight: weight of the secondary pad-normal task, m/rad (its damping is
             damping / weight); 0 ignores the normal while solving.
-        damping: damping of the position step, metres.
+        damping: damping of the position step, metres (> 0: it keeps the step's matrices invertible at
+            singular configurations).
         max_step: largest DOF change per iteration, radians.
         batch_size: trials solved per tensor batch (memory bound).
         neighbours: approach points averaged per mesh vertex.
@@ -140,7 +141,7 @@ class ReachParams:
             meeting_radius=get_float(cfg, "meeting_radius", "reach", minimum=0.0, maximum=0.05),
             penetration_tolerance=get_float(cfg, "penetration_tolerance", "reach", minimum=0.0, maximum=0.05),
             orientation_weight=get_float(cfg, "orientation_weight", "reach", minimum=0.0, maximum=1.0),
-            damping=get_float(cfg, "damping", "reach", minimum=0.0, maximum=1.0),
+            damping=get_float(cfg, "damping", "reach", minimum=0.0, maximum=1.0, strict=True),
             max_step=get_float(cfg, "max_step", "reach", minimum=0.0, maximum=math.pi, strict=True),
             batch_size=get_int(cfg, "batch_size", "reach", minimum=1),
             neighbours=get_int(cfg, "neighbours", "reach", minimum=1),

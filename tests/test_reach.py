@@ -172,7 +172,8 @@ def test_bad_reach_params() -> None:
     from stages.errors import ConfigError
 
     base = dataclasses.asdict(reach.ReachParams())
-    for key, value in [("trials", 0), ("position_tolerance", 0.0), ("angle_tolerance_deg", -5.0), ("iterations", "x")]:
+    for key, value in [("trials", 0), ("position_tolerance", 0.0), ("angle_tolerance_deg", -5.0), ("iterations", "x"),
+                       ("damping", 0.0)]:
         with pytest.raises(ConfigError, match=f"reach.{key}"):
             reach.ReachParams.from_config({**base, key: value})
 
