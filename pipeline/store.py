@@ -19,6 +19,7 @@ import dataclasses
 import json
 import math
 import os
+import tempfile
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -97,6 +98,8 @@ class ArtifactStore:
         self._repo: icechunk.Repository | None = None
         if create or self.path.exists():
             self._ensure_repo()
+        else:
+            self._check_creatable()
 
     @property
     def repo(self) -> icechunk.Repository:
@@ -105,6 +108,23 @@ class ArtifactStore:
     def exists(self) -> bool:
         """Whether the repository has been created."""
         return self._repo is not None or self.path.exists()
+
+    def _check_creatable(self) -> None:
+        """Fail now, not after a stage's work, where the first write could not create the repository.
+
+        A folder is made and removed in the nearest existing ancestor (permission bits alone say
+        nothing when running as root, nor on read-only mounts).
+        """
+        parent = self.path.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            raise StoreError(f"store {str(self.path)!r} cannot be created: {str(parent)!r} is not a folder")
+        try:
+            tempfile.TemporaryDirectory(dir=parent, prefix=".store-probe-").cleanup()
+        except OSError as exc:
+            raise StoreError(f"store {str(self.path)!r} cannot be created in {str(parent)!r}: "
+                             f"{exc.strerror or type(exc).__name__}") from None
 
     def _ensure_repo(self) -> icechunk.Repository:
         if self._repo is None:
@@ -180,6 +200,7 @@ class ArtifactStore:
         """
         stage = type(artifact).STAGE
         path = _group_path(stage, key)
+        self._ensure_repo()  # before the lock: its folder may not exist yet, and errors become StoreError
         with self.lock:
             session = self.repo.writable_session(self.branch)
             root = zarr.open_group(session.store, mode="a")

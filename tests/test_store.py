@@ -402,6 +402,13 @@ def test_unusable_store_path_and_branch_are_store_errors(tmp_path: Path) -> None
     with pytest.raises(StoreError) as info:
         ArtifactStore(tmp_path / "file" / "store")
     assert "\n" not in str(info.value) and "file" in str(info.value)
+    # Opened lazily (as a run opens it), the store is refused before any stage works, and nothing is made.
+    with pytest.raises(StoreError, match=r"cannot be created: '[^']*/file' is not a folder"):
+        ArtifactStore(tmp_path / "file" / "deeper" / "store", create=False)
+    lazy = ArtifactStore(tmp_path / "new" / "store", create=False)
+    assert not (tmp_path / "new").exists() and not list(tmp_path.glob(".store-probe-*"))
+    lazy.write(_Scalars(0.0, 0.0, 0.0, 0.0, None, np.zeros(1)), "s", PROVENANCE)  # the first write creates it
+    assert ArtifactStore(tmp_path / "new" / "store").keys("scalars") == ["s"]
     ArtifactStore(tmp_path / "store")
     with pytest.raises(StoreError, match="'nosuch'"):
         ArtifactStore(tmp_path / "store", branch="nosuch")
