@@ -519,6 +519,16 @@ def chosen_objects(parser: argparse.ArgumentParser, objects: Sequence[str] | Non
     return chosen
 
 
+def output_folder(parser: argparse.ArgumentParser, path: Path, flag: str) -> Path:
+    """``path`` made now, before the work whose results go there; one that cannot be made is a one-line
+    parser error (found after an hour of planning, it would lose that hour)."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"{flag} {str(path)!r}: cannot make this folder ({exc.strerror or type(exc).__name__})")
+    return path
+
+
 def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts: int,
                          overrides: Sequence[str]) -> None:
     """Compose one pair's config and validate the plan and simulate settings, so that a bad override stops
@@ -564,6 +574,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_overrides_once(objects, args.hands, args.attempts, args.overrides)
     except (UserInputError, OSError) as exc:
         parser.error(str(exc).splitlines()[0])
+    output_folder(parser, args.out, "--out")
+    if args.rollouts is not None:
+        output_folder(parser, args.rollouts, "--rollouts")
 
     pairs: list[Pair] = []
     for obj in objects:
@@ -580,7 +593,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f" ({row.sim_seconds:.1f} s)")
             print(f"{obj:12s} {hand:8s} {got:>5s}{timing}{sim}  {row.note[:140]}", flush=True)
     rows = [p.row for p in pairs]
-    args.out.mkdir(parents=True, exist_ok=True)
     text = "\n".join(markdown(rows, args.attempts, args.overrides, simulate)) + "\n"
     (args.out / "consistency.md").write_text(text)
     write_csv(rows, args.out / "consistency.csv")
@@ -603,7 +615,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             gif = write_rollout_gif(pair, args.rollouts, width, height, args.gif_every, args.gif_fps)
             gifs.append(gif)
             print(f"rollout {pair.row.obj:12s} {pair.row.hand:8s} {gif.path or '-'}  {gif.note}", flush=True)
-        args.rollouts.mkdir(parents=True, exist_ok=True)
         index = args.rollouts / "README.md"
         index.write_text(f"# Simulated rollouts\n\n`{_command(args.attempts, args.overrides)} --rollouts "
                          f"{args.rollouts}`: each object-hand's shown attempt result (the first that passed "

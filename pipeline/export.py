@@ -560,6 +560,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UserInputError, StoreError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except OSError as exc:  # --out where nothing can be written
+        print(f"error: --out {str(args.out)!r}: cannot write there ({exc.strerror or type(exc).__name__})",
+              file=sys.stderr)
+        return EXIT_USER_ERROR
     return 0
 
 

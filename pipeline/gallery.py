@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import PROJECT_ROOT, available_options, compose
+from pipeline.consistency import output_folder
 from pipeline.runner import RunResult, run_pipeline
 from stages.artifacts import Grasps, Heatmap, ReachMap, format_epsilon
 from stages.errors import UserInputError
@@ -259,8 +260,7 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
     if not args.no_readme and BEGIN not in args.readme.read_text():
         parser.error(f"{args.readme} has no {BEGIN} ... {END} block to fill")
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = output_folder(parser, args.out, "--out")
     t0 = time.perf_counter()
     results = []
     for obj_name in objects:

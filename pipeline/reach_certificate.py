@@ -67,7 +67,7 @@ import numpy as np
 import torch
 
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.consistency import HANDS, _Parser, _positive, chosen_objects
+from pipeline.consistency import HANDS, _Parser, _positive, chosen_objects, output_folder
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
@@ -567,6 +567,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             STAGES[stage].validate(cfg)
     except UserInputError as exc:
         parser.error(str(exc).splitlines()[0])
+    output_folder(parser, args.out, "--out")
     rows = []
     for obj in objects:
         for hand in args.hands:
@@ -577,7 +578,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"undecided of {row.points}; stage reachable {row.reachable if row.reachable is not None else 0}, "
                 f"missed {'-' if row.missed is None else row.missed} ({row.seconds:.1f} s)")),
                 flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
     text = "\n".join(markdown(rows, args.every, args.overrides)) + "\n"
     (args.out / "reach_certificate.md").write_text(text)
     write_csv(rows, args.out / "reach_certificate.csv")

@@ -240,6 +240,21 @@ def test_bad_input_is_one_line_and_exit_2(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("flag", ["--out", "--rollouts"])
+def test_an_output_folder_that_cannot_be_made_is_refused_before_planning(
+    flag: str, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "file").write_text("")
+    monkeypatch.setattr(consistency, "plan", lambda *args: pytest.fail("planned before the output folder was made"))
+    argv = ["--objects", "spray_small", "--hands", "barrett", "--out", str(tmp_path / "out"),
+            flag, str(tmp_path / "file" / "x")]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert err.startswith(f"error: {flag} '{tmp_path / 'file' / 'x'}': cannot make this folder")
+
+
 def test_a_readme_without_markers_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     readme = tmp_path / "README.md"
     readme.write_text("# no markers\n")

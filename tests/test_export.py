@@ -231,6 +231,14 @@ def test_missing_snapshot_or_tag_is_one_line_and_writes_nothing(filled, tmp_path
     assert [s for s, _ in ArtifactStore(store).history()] == before
 
 
+def test_an_out_path_inside_a_file_is_one_line(filled, tmp_path: Path) -> None:
+    store, _, _ = filled
+    (tmp_path / "file").write_text("")
+    proc = export_cli(store, tmp_path / "file" / "dataset")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert proc.stderr.startswith("error: --out ") and "cannot write there" in proc.stderr
+
+
 def test_heatmap_only_snapshot_exports_and_sample_only_is_refused(tmp_path: Path) -> None:
     """A store of the heatmap stages alone exports its heatmaps (no grasps); one without heatmaps or plans
     is refused in one line, writing nothing."""

@@ -96,6 +96,7 @@ def test_bad_arguments_write_nothing(tmp_path: Path) -> None:
         ["--hands", "robotiq", "--out", str(out), "--no-readme"],
         ["--objects", "drill", "--out", str(out), "--readme", str(readme)],
         ["--objects", "drill", "--out", str(out), "--no-readme", "--bogus"],
+        ["--objects", "drill", "--out", str(readme / "figures"), "--no-readme"],  # a folder inside a file
     ):
         with pytest.raises(SystemExit) as exc:
             gallery.main(argv)

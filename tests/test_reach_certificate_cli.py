@@ -51,3 +51,12 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, capsys, argv: 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+def test_an_output_folder_that_cannot_be_made_is_refused_before_certifying(tmp_path: Path, capsys, monkeypatch) -> None:
+    (tmp_path / "file").write_text("")
+    monkeypatch.setattr(reach_certificate, "certify_pair", lambda *args: pytest.fail("certified before --out was made"))
+    with pytest.raises(SystemExit) as exc:
+        reach_certificate.main(["--objects", "drill", "--hands", "shadow", "--out", str(tmp_path / "file" / "x")])
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and len(err.splitlines()) == 1 and "cannot make this folder" in err
