@@ -58,6 +58,8 @@ def check_overrides(argv: list[str]) -> None:
             compose(config_name="config", overrides=argv, return_hydra_config=True)
     except (HydraException, OmegaConfBaseException) as exc:
         lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+        if len(lines) > 2 and lines[1].endswith(":"):  # "Available options in 'hand':" and one option per line
+            lines = [lines[0], f"{lines[1]} {', '.join(lines[2:])}"]
         raise UserInputError("; ".join(lines[:2]) or type(exc).__name__) from None
 
 

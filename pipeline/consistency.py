@@ -529,22 +529,39 @@ def output_folder(parser: argparse.ArgumentParser, path: Path, flag: str) -> Pat
     return path
 
 
-def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts: int,
-                         overrides: Sequence[str]) -> None:
-    """Compose one pair's config and validate the plan and simulate settings, so that a bad override stops
-    the run with one line before any work (not once per pair as "not feasible").
+def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts: int, overrides: Sequence[str],
+                         stages: Sequence[str] = ("sample", "reach", "cluster", "plan", "simulate")) -> None:
+    """Compose every pair's config, validate the ``stages``' settings and load each object and hand once, so
+    that a bad override (or one that fits no object asked for) stops the run with one line before any work,
+    not once per pair as "not feasible".
 
     Raises:
-        UserInputError: a bad override or setting.
+        UserInputError: a bad override or setting, or an override that picks the object or hand.
     """
     from pipeline.__main__ import check_overrides
     from pipeline.stage_graph import STAGES
 
-    args = pair_args(objects[0], hands[0], attempts, overrides)
-    check_overrides(args)
-    cfg = compose(args)
-    for stage in ("sample", "reach", "cluster", "plan", "simulate"):
-        STAGES[stage].validate(cfg)
+    for override in overrides:
+        group = override.lstrip("+~").split("=", 1)[0]
+        if group in ("object", "hand"):
+            raise UserInputError(f"{override!r} given as a config override: choose the {group}s with --{group}s")
+    loaded: set[str] = set()
+    for obj in objects:
+        for hand in hands:
+            args = pair_args(obj, hand, attempts, overrides)
+            try:
+                check_overrides(args)
+            except UserInputError as exc:  # an override that fits some objects: say which it does not fit
+                raise UserInputError(f"{exc} (object {obj!r}, hand {hand!r})") from None
+            cfg = compose(args)
+            for stage in stages:
+                STAGES[stage].validate(cfg)
+            if obj not in loaded:
+                load_object(cfg["object"])
+                loaded.add(obj)
+            if f"hand:{hand}" not in loaded:
+                HandModel.load(cfg["hand"]["metadata"])
+                loaded.add(f"hand:{hand}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

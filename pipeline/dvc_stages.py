@@ -154,6 +154,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not STAGES[s].cached:
             print(f"error: stage {s!r} drives a robot and is never cached: it is not a DVC stage", file=sys.stderr)
             return 2
+    if not args.output.parent.is_dir():  # before --skip-unreachable's reach runs
+        print(f"error: --output {str(args.output)!r}: {str(args.output.parent)!r} is not a folder", file=sys.stderr)
+        return 2
     header = HEADER
     pairs = None
     if args.skip_unreachable:
@@ -161,7 +164,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         header += "# Pairs left out (the hand reaches the functional part from no palm placement):\n"
         header += "".join(f"#   {line[:200]}\n" for line in dropped) or "#   none\n"
     doc = dvc_stages(objects, hands, stages, pairs)
-    args.output.write_text(header + yaml.safe_dump(doc, sort_keys=False, width=120))
+    try:
+        args.output.write_text(header + yaml.safe_dump(doc, sort_keys=False, width=120))
+    except OSError as exc:
+        print(f"error: --output {str(args.output)!r}: cannot write it ({exc.strerror or type(exc).__name__})",
+              file=sys.stderr)
+        return 2
     n = len(objects) * len(hands) if pairs is None else len(pairs)
     print(f"wrote {args.output} ({len(doc['stages'])} stages over {n} object-hand pairs)")
     return 0

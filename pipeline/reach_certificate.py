@@ -67,7 +67,7 @@ import numpy as np
 import torch
 
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.consistency import HANDS, _Parser, _positive, chosen_objects, output_folder
+from pipeline.consistency import HANDS, _Parser, _positive, check_overrides_once, chosen_objects, output_folder
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
@@ -557,14 +557,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if override.startswith("-"):
             parser.error(f"{override!r} given as a config override: expected key=value")
     try:
-        from pipeline.__main__ import check_overrides
-        from pipeline.stage_graph import STAGES
-
-        first = [f"+object={objects[0]}", f"+hand={args.hands[0]}", *args.overrides]
-        check_overrides(first)
-        cfg = compose(first)
-        for stage in ("sample", "reach"):
-            STAGES[stage].validate(cfg)
+        check_overrides_once(objects, args.hands, 1, args.overrides, stages=("sample", "reach"))
     except UserInputError as exc:
         parser.error(str(exc).splitlines()[0])
     output_folder(parser, args.out, "--out")

@@ -227,6 +227,11 @@ def test_a_pair_that_cannot_be_planned_says_why_in_every_table(tmp_path: Path) -
         (["--no-simulate", "--rollouts", "x"], "--rollouts needs the simulation"),
         (["plan.stepz=3"], "plan.stepz"),
         (["simulate.timestep=-1"], "simulate.timestep = -1"),
+        (["+hand=shadow"], "'+hand=shadow' given as a config override: choose the hands with --hands"),
+        (["hand.metadata=nosuch.yaml"], "hand metadata file 'nosuch.yaml' does not exist"),
+        (["object.friction=-1"], "friction = -1"),  # an object setting: checked before planning any pair
+        (["--objects", "drill", "spray", "--", "object.mesh.params.grip_width=0.04"],
+         "Could not override 'object.mesh.params.grip_width'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(

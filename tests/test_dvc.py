@@ -67,6 +67,14 @@ def test_execute_is_not_a_dvc_stage(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert not (tmp_path / "d.yaml").exists()
 
 
+def test_an_output_in_no_folder_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "file" / "dvc.yaml"
+    assert main(["--objects", "remote", "--hands", "shadow", "--skip-unreachable", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --output '{out}'") and "is not a folder" in err and err.count("\n") == 1
+
+
 def _run(cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f"{cmd}: {proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
