@@ -131,7 +131,8 @@ execute:                    # run a planned grasp on the robot (stages/execute.p
   grasp: null               # row of the plan's grasps (null: the lowest-energy grasp that passed simulation, else
                             # that passed lift and press, else not rejected; stages/execute.py choose_grasp)
   start_twin: true          # start a MuJoCo twin server on loopback (false: connect to the robot of `hardware`)
-  twin_overrides: []        # the twin's config (conf/hardware/robot.yaml), e.g. [safety.watchdog=0.3]
+  twin_overrides: []        # the twin's config (conf/hardware/robot.yaml); on the command line quote each:
+                            # 'execute.twin_overrides=["safety.watchdog=0.3"]'
   approach_motion: linear   # linear: straight pre-grasp -> grasp; free: the arm's planner (twin: contacts off)
   pre_grasp_offset: 0.05
   open_margin: 1.0          # rad the closing DOF start open from the plan (clamped to the limits): wider than
