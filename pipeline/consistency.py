@@ -47,7 +47,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from pipeline.config import PROJECT_ROOT, available_options, compose
-from pipeline.contact_report import VERDICTS, verdict
+from pipeline.contact_report import VERDICTS, palm_facing, verdict
 from pipeline.runner import run_pipeline
 from stages.artifacts import Grasps, SimResults
 from stages.errors import UserInputError
@@ -166,6 +166,8 @@ class Pair:
     verdicts: list[str] | None = None
     #: Each attempt's result's palm gap, metres: its collision spheres' smallest distance to the surface.
     palm_gaps: list[float] | None = None
+    #: Each attempt's result's palm against its holding pushes (:func:`pipeline.contact_report.palm_facing`).
+    palm_facings: list[str | None] | None = None
     obj: ObjectModel | None = field(default=None, repr=False)
     hand: HandModel | None = field(default=None, repr=False)
 
@@ -201,7 +203,12 @@ def plan(obj: str, hand: str, attempts: int, overrides: Sequence[str]) -> Pair:
     report = result.contacts
     verdicts = None if report is None else [verdict(grasps, i, c, report.friction) for _, i, c in report.attempts]
     gaps = None if report is None else [report.palms[i][0] for _, i, _ in report.attempts]
-    return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts, palm_gaps=gaps)
+    facings = None if report is None else [palm_facing(c, report.palms[i][1]) for _, i, c in report.attempts]
+    return Pair(row, cfg, BestGrasps.of(grasps), verdicts=verdicts, palm_gaps=gaps, palm_facings=facings)
+
+
+#: How a palm off the object faces its grasp's holding pushes (:func:`pipeline.contact_report.palm_facing`).
+FACINGS = ("against", "along", "across")
 
 
 def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str], simulate: bool = True) -> list[str]:
@@ -212,22 +219,37 @@ def failure_lines(pairs: Sequence[Pair], attempts: int, overrides: Sequence[str]
         "check it fails (pad on the part, holding force closure, penetration). For a closure miss: whether the holding "
         "contacts (palm and other fingers, `pipeline/contact_report.py`) are one-sided (their friction cones on one "
         "side of a plane: provably no closure) and whether the palm touches; if not, how far off it is (its "
-        "collision spheres' smallest distance to the surface: a near miss or a palm the grasp holds away).", "",
+        "collision spheres' smallest distance to the surface: a near miss or a palm the grasp holds away) and how "
+        "it faces the holding contacts' pushes (against: its contact would oppose them; along: it would push the "
+        "same way).", "",
         "| object | hand | " + " | ".join(f"attempt {a}" for a in range(attempts)) + " |",
         "|---|---|" + "---|" * attempts,
     ]
     totals: dict[str, dict[str, int]] = {}
+    facing_totals: dict[str, dict[str, int]] = {}
     for pair in pairs:
         if pair.verdicts is None:
             continue
         for v in pair.verdicts:
             totals.setdefault(pair.row.hand, dict.fromkeys(VERDICTS, 0))[v] += 1
         gaps = pair.palm_gaps or [None] * len(pair.verdicts)
-        cells = [v if g is None or not v.endswith("palm off") else f"{v} {1000 * g:.1f} mm"
-                 for v, g in zip(pair.verdicts, gaps, strict=True)]
+        facings = pair.palm_facings or [None] * len(pair.verdicts)
+        cells = [v if g is None or not v.endswith("palm off") else
+                 f"{v} {1000 * g:.1f} mm" + ("" if f is None else f", facing {f}")
+                 for v, g, f in zip(pair.verdicts, gaps, facings, strict=True)]
+        for v, f in zip(pair.verdicts, facings, strict=True):
+            if v.endswith("palm off") and f is not None:
+                facing_totals.setdefault(pair.row.hand, dict.fromkeys(FACINGS, 0))[f] += 1
         lines.append(f"| {pair.row.obj} | {pair.row.hand} | " + " | ".join(cells) + " |")
     lines += ["", "| hand | " + " | ".join(VERDICTS) + " |", "|---|" + "---|" * len(VERDICTS)]
     lines += [f"| {hand} | " + " | ".join(str(n) for n in counts.values()) + " |" for hand, counts in totals.items()]
+    if facing_totals:
+        lines += ["", "Closure misses with the palm off, by how the palm would push against the holding contacts' "
+                  "pushes (against: touching could close the grasp; along: it would push the same way, so touching "
+                  "cannot make one-sided holding two-sided; across: neither):", "",
+                  "| hand | " + " | ".join(FACINGS) + " |", "|---|" + "---|" * len(FACINGS)]
+        lines += [f"| {hand} | " + " | ".join(str(counts[f]) for f in FACINGS) + " |"
+                  for hand, counts in facing_totals.items()]
     return lines
 
 

@@ -188,6 +188,18 @@ def _direction(v: np.ndarray) -> str:
     return "[" + ", ".join(f"{x:+.2f}" for x in v) + "]"
 
 
+def palm_facing(contacts: Sequence[GraspContact], palm_axis: np.ndarray) -> str | None:
+    """How a palm that does not touch would push, given its approach axis (3,) (:func:`palm_offset`), against
+    the holding contacts' pushes (:func:`holding_cone`): ``"against"`` (its contact would oppose them, so
+    touching could close the grasp), ``"along"`` (it would push the same way: touching cannot make one-sided
+    holding contacts two-sided) or ``"across"`` (cosine to the cone's axis within 0.5); None without a cone."""
+    cone = holding_cone(contacts)
+    if cone is None:
+        return None
+    cos = float(palm_axis @ cone[0])
+    return "against" if cos < -0.5 else "along" if cos > 0.5 else "across"
+
+
 def contact_summary(
     contacts: Sequence[GraspContact], friction: float, palm: tuple[float, np.ndarray] | None = None
 ) -> str:
@@ -201,10 +213,9 @@ def contact_summary(
     palm_text = "palm touches" if links["palm"] else "palm does not touch"
     if not links["palm"] and palm is not None:
         palm_text += f" ({_mm(palm[0])} mm off"
-        if cone is not None:
-            cos = float(palm[1] @ cone[0])
-            palm_text += "; facing " + ("against the holding pushes" if cos < -0.5 else
-                                        "along the holding pushes" if cos > 0.5 else "across the holding pushes")
+        facing = palm_facing(contacts, palm[1])
+        if facing is not None:
+            palm_text += f"; facing {facing} the holding pushes"
         palm_text += ")"
     if cone is None:
         pushes = "no holding contacts" if links["palm"] + links["holding"] == 0 else (

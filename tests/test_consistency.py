@@ -90,8 +90,9 @@ def result_models(cfg: dict[str, Any]) -> tuple[ObjectModel, HandModel]:
 def test_failures_table_names_each_attempts_first_failed_check(tiny: TinyRun) -> None:
     text = (tiny.folder / "out" / "failures.md").read_text()
     row = next(line for line in text.splitlines() if line.startswith("| spray_small | shadow |"))
-    # A palm that does not touch is said how far off it is: "..., palm off 12.3 mm".
-    verdicts = [re.sub(r"(palm off) \d+\.\d mm$", r"\1", cell.strip()) for cell in row.strip("|").split("|")[2:]]
+    # A palm that does not touch is said how far off it is and how it faces: "..., palm off 12.3 mm, facing along".
+    verdicts = [re.sub(r"(palm off) \d+\.\d mm(, facing (against|along|across))?$", r"\1", cell.strip())
+                for cell in row.strip("|").split("|")[2:]]
     assert len(verdicts) == 2 and set(verdicts) <= set(VERDICTS)
     table = _csv(tiny.folder / "out" / "consistency.csv")[0]
     # The verdicts agree with Table I's own counts: functional grasps, and the pad off the part.
@@ -104,13 +105,15 @@ def test_failures_table_names_each_attempts_first_failed_check(tiny: TinyRun) ->
 def test_failures_table_says_how_far_off_a_palm_that_does_not_touch_is() -> None:
     row = Row("remote", "barrett", 3, 1, 3, 1, 1, 2.0, "computed", "")
     verdicts = ["functional grasp", "holding one-sided, palm off", "holding closure missing, palm on"]
-    pair = Pair(row, verdicts=verdicts, palm_gaps=[0.0001, 0.02894, -0.0002])
+    pair = Pair(row, verdicts=verdicts, palm_gaps=[0.0001, 0.02894, -0.0002], palm_facings=["along", "along", None])
     lines = consistency.failure_lines([pair], 3, [], simulate=False)
     cells = next(line for line in lines if line.startswith("| remote | barrett |")).strip("|").split("|")[2:]
     assert [c.strip() for c in cells] == [
-        "functional grasp", "holding one-sided, palm off 28.9 mm", "holding closure missing, palm on"]
-    totals = next(line for line in lines if line.startswith("| barrett |"))
-    assert totals.strip("|").split("|")[1:] == [" 1 ", " 0 ", " 0 ", " 1 ", " 0 ", " 0 ", " 1 "]
+        "functional grasp", "holding one-sided, palm off 28.9 mm, facing along", "holding closure missing, palm on"]
+    totals = [line for line in lines if line.startswith("| barrett |")]
+    assert totals[0].strip("|").split("|")[1:] == [" 1 ", " 0 ", " 0 ", " 1 ", " 0 ", " 0 ", " 1 "]
+    # The palm-off closure misses by facing: only the miss counts, not the functional grasp's palm.
+    assert totals[1].strip("|").split("|")[1:] == [" 0 ", " 1 ", " 0 "]
 
 
 def test_the_passes_simulation_column_counts_the_functional_grasps_that_pass(
