@@ -78,6 +78,8 @@ def requested_stages(cfg: Mapping[str, Any]) -> list[str]:
         wanted = [name for name, spec in STAGES.items() if spec.default]
     if isinstance(wanted, str) or not isinstance(wanted, list | tuple):
         raise ConfigError(f"stages = {wanted!r}: expected a list such as stages=[sample]")
+    if not wanted:  # a run that does nothing would still make a run folder and report success
+        raise ConfigError(f"stages = []: expected at least one of {list(STAGES)} (or null: every default stage)")
     for name in wanted:
         if name not in STAGES:
             raise ConfigError(f"stages: unknown stage {name!r}: expected some of {list(STAGES)}")

@@ -224,6 +224,7 @@ CONFIG_ERRORS = [
     ("execute-endpoint-off-loopback", ["stages=[execute]", "hardware.endpoint=tcp/10.0.0.2:7447"], ConfigError,
      "hardware.endpoint"),
     ("stages-not-a-list", ["stages=sample"], ConfigError, "stages = 'sample'"),
+    ("stages-empty", ["stages=[]"], ConfigError, "stages = []: expected at least one of"),
     ("points-zero", ["sample.points=0"], ConfigError, "sample.points = 0"),
     ("points-not-an-integer", ["sample.points=abc"], ConfigError, "sample.points = 'abc'"),
     ("points-fractional", ["sample.points=2.5"], ConfigError, "sample.points = 2.5"),
