@@ -277,7 +277,10 @@ def _union(
     Raises:
         ObjectSpecError: The sizes produced a broken or disconnected solid.
     """
-    mesh = trimesh.boolean.union(parts, engine="manifold")
+    try:
+        mesh = trimesh.boolean.union(parts, engine="manifold")
+    except ValueError as exc:  # a part too thin to be a solid at all ("Not all meshes are volumes!")
+        raise _fail(f"{family} sizes {dict(sizes)} give a broken mesh ({str(exc).strip() or 'no solid'})") from None
     problems = []
     if not (mesh.is_watertight and mesh.is_winding_consistent):
         problems.append("not watertight")

@@ -360,6 +360,7 @@ def test_bad_design_lists_valid_designs(family: str) -> None:
         ("aerosol", {"button_radius": 0.05}, "button_radius"),
         ("remote", {"button_radius": 0.03}, "button_radius"),
         ("remote", {"design": "slim", "length": 0.05}, "length"),
+        ("aerosol", {"cup_radius": 0.0001}, "cup_radius"),  # too thin to be a solid: the union refuses it
     ],
 )
 def test_inconsistent_sizes_are_rejected(family: str, params: dict[str, Any], name: str) -> None:
