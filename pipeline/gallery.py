@@ -257,6 +257,8 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
         for value in objects if group == "object" else hands:
             if value not in options:
                 parser.error(f"unknown {name} {value!r}: expected some of {options}")
+    if not args.no_readme and not args.readme.is_file():
+        parser.error(f"--readme {str(args.readme)!r} is not a file (or give --no-readme)")
     if not args.no_readme and BEGIN not in args.readme.read_text():
         parser.error(f"{args.readme} has no {BEGIN} ... {END} block to fill")
 

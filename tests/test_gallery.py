@@ -97,6 +97,7 @@ def test_bad_arguments_write_nothing(tmp_path: Path) -> None:
         ["--objects", "drill", "--out", str(out), "--readme", str(readme)],
         ["--objects", "drill", "--out", str(out), "--no-readme", "--bogus"],
         ["--objects", "drill", "--out", str(readme / "figures"), "--no-readme"],  # a folder inside a file
+        ["--objects", "drill", "--out", str(out), "--readme", str(tmp_path / "nosuch.md")],
     ):
         with pytest.raises(SystemExit) as exc:
             gallery.main(argv)
