@@ -567,7 +567,8 @@ def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts:
         group = override.lstrip("+~").split("=", 1)[0]
         if group in ("object", "hand"):
             raise UserInputError(f"{override!r} given as a config override: choose the {group}s with --{group}s")
-    loaded: set[str] = set()
+    loaded_objects: set[str] = set()
+    loaded_hands: set[str] = set()
     for obj in objects:
         for hand in hands:
             args = pair_args(obj, hand, attempts, overrides)
@@ -578,12 +579,12 @@ def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts:
             cfg = compose(args)
             for stage in stages:
                 STAGES[stage].validate(cfg)
-            if obj not in loaded:
+            if obj not in loaded_objects:
                 load_object(cfg["object"])
-                loaded.add(obj)
-            if f"hand:{hand}" not in loaded:
+                loaded_objects.add(obj)
+            if hand not in loaded_hands:
                 HandModel.load(cfg["hand"]["metadata"])
-                loaded.add(f"hand:{hand}")
+                loaded_hands.add(hand)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
