@@ -45,6 +45,7 @@ from hardware.launch import PROJECT_ROOT, RobotProcess, ephemeral_credentials, f
 from hardware.link import LinkSettings, read_secret
 from hardware.robot import compose_robot
 from pipeline.config import compose
+from pipeline.consistency import positive
 
 WATCHDOG = 0.2
 HEARTBEAT = 0.05
@@ -245,10 +246,10 @@ def bench_fuzz(planner: RobotClient, count: int, seed: int) -> tuple[float, int]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--commands", type=int, default=50, help="round-trip commands per repeat")
-    parser.add_argument("--fuzz", type=int, default=2000, help="fuzzed messages per repeat")
-    parser.add_argument("--window", type=float, default=2.0, help="s of joint_states per state-rate repeat")
+    parser.add_argument("--repeats", type=positive(int), default=5)
+    parser.add_argument("--commands", type=positive(int), default=50, help="round-trip commands per repeat")
+    parser.add_argument("--fuzz", type=positive(int), default=2000, help="fuzzed messages per repeat")
+    parser.add_argument("--window", type=positive(float), default=2.0, help="s of joint_states per state-rate repeat")
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     for name in ("repeats", "commands", "fuzz"):

@@ -23,6 +23,7 @@ import numpy as np
 import trimesh
 
 from pipeline.config import PROJECT_ROOT, compose
+from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages.hand_model import HandModel
 from stages.kinematics import quat_to_matrix_np
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--hand", choices=sorted(HANDS), default="barrett")
     parser.add_argument("--objects", nargs="+", default=["spray", "drill", "spray_small"])
-    parser.add_argument("--attempts", type=int, default=5)
+    parser.add_argument("--attempts", type=positive(int), default=5)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         meshed = write_mesh_hand(HANDS[args.hand], Path(tmp) / "hand")

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import trimesh
 
+from pipeline.consistency import positive
 from stages.object_families import FAMILIES, generate
 
 
@@ -35,7 +36,7 @@ def median_seconds(fn: Callable[[], object], repeats: int) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=7, help="timed calls per family (median)")
+    parser.add_argument("--repeats", type=positive(int), default=7, help="timed calls per family (median)")
     args = parser.parse_args(argv)
     print(f"median of {args.repeats} calls; STL: trimesh.load of the same mesh written to disk")
     print(f"{'family':<14} {'faces':>6} {'generate ms':>12} {'STL load ms':>12} {'ratio':>7}")

@@ -31,6 +31,7 @@ import torch
 from bench_plan_overhead import op_microseconds
 
 from pipeline.config import available_options, compose
+from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages import plan
 from stages.errors import UserInputError
@@ -93,11 +94,11 @@ def measure(pair: str, settings: Settings) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", nargs="+", default=PAIRS, help="object:hand pairs, or all")
-    parser.add_argument("--attempts", type=int, default=5)
+    parser.add_argument("--attempts", type=positive(int), default=5)
     parser.add_argument("--paper", action="store_true", help="also run the paper's setting (minutes per pair)")
-    parser.add_argument("--paper-attempts", type=int, default=5)
+    parser.add_argument("--paper-attempts", type=positive(int), default=5)
     parser.add_argument("--store", default="outputs/store")
-    parser.add_argument("--jobs", type=int, default=1, help="pairs measured at a time, one process each")
+    parser.add_argument("--jobs", type=positive(int), default=1, help="pairs measured at a time, one process each")
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     rows = [

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from pipeline.config import compose
+from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages import plan
 from stages.hand_model import HandModel
@@ -104,8 +105,8 @@ def measure(pair: str, repeats: int, store: str, attempts: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", nargs="+", default=["drill:shadow", "spray:barrett"], help="object:hand pairs")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--attempts", type=int, default=1, help="attempts per run, batched")
+    parser.add_argument("--repeats", type=positive(int), default=5)
+    parser.add_argument("--attempts", type=positive(int), default=1, help="attempts per run, batched")
     parser.add_argument("--store", default="outputs/store")
     args = parser.parse_args()
     if args.repeats < 1:

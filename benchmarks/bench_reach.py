@@ -30,6 +30,7 @@ import pinocchio as pin
 import torch
 
 from pipeline.config import compose
+from pipeline.consistency import positive
 from stages import reach, sample
 from stages.hand_model import HandModel
 from stages.object_model import load_object
@@ -214,8 +215,8 @@ def position_only_reference(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--subsample", type=int, default=1000, help="sequential trials timed per case")
+    parser.add_argument("--repeats", type=positive(int), default=5)
+    parser.add_argument("--subsample", type=positive(int), default=1000, help="sequential trials timed per case")
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU")

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import trimesh
 
+from pipeline.consistency import positive
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
 from stages.simulate import GraspInput, SimulateParams, run
@@ -99,9 +100,9 @@ def turned(T: np.ndarray, angle: float) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--grasps", type=int, default=48)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--grasps", type=positive(int), default=48)
+    parser.add_argument("--repeats", type=positive(int), default=3)
+    parser.add_argument("--workers", type=positive(int), default=2)
     args = parser.parse_args()
     print("$ python " + shlex.join(sys.argv), flush=True)  # the command, for pipeline.results
     hand = HandModel.load(HANDS / "barrett" / "grasp.yaml")

@@ -509,7 +509,7 @@ def _size(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def _positive(kind: Callable[[str], Any]) -> Callable[[str], Any]:
+def positive(kind: Callable[[str], Any]) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         try:
             value = kind(text)
@@ -589,7 +589,7 @@ def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = _Parser(prog="python -m pipeline.consistency", description=__doc__.splitlines()[0])
-    parser.add_argument("--attempts", type=_positive(int), default=5, help="planner attempts per object and hand")
+    parser.add_argument("--attempts", type=positive(int), default=5, help="planner attempts per object and hand")
     parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
     parser.add_argument("--hands", nargs="+", default=list(HANDS), help="hands (default: shadow barrett)")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "consistency", help="output folder")
@@ -598,8 +598,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--readme", type=Path, default=None,
                         help=f"put the rollout table between {README_BEGIN} and {README_END} in this file")
     parser.add_argument("--gif-size", type=_size, default=(GIF_WIDTH, GIF_HEIGHT), help="GIF WIDTHxHEIGHT")
-    parser.add_argument("--gif-every", type=_positive(int), default=GIF_EVERY, help="physics steps per GIF frame")
-    parser.add_argument("--gif-fps", type=_positive(float), default=GIF_FPS, help="GIF playback frames per second")
+    parser.add_argument("--gif-every", type=positive(int), default=GIF_EVERY, help="physics steps per GIF frame")
+    parser.add_argument("--gif-fps", type=positive(float), default=GIF_FPS, help="GIF playback frames per second")
     parser.add_argument("overrides", nargs="*", help="config overrides for every run (key=value)")
     args = parser.parse_args(argv)
     simulate = not args.no_simulate

@@ -67,7 +67,7 @@ import numpy as np
 import torch
 
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.consistency import HANDS, _Parser, _positive, check_overrides_once, chosen_objects, output_folder
+from pipeline.consistency import HANDS, _Parser, check_overrides_once, chosen_objects, output_folder, positive
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
@@ -544,9 +544,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _Parser(prog="python -m pipeline.reach_certificate", description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
     parser.add_argument("--hands", nargs="+", default=list(HANDS), help="hands (default: shadow barrett)")
-    parser.add_argument("--every", type=_positive(int), default=1, help="certify every N-th approach point")
-    parser.add_argument("--max-rounds", type=_positive(int), default=60, help="branch-and-bound splitting rounds")
-    parser.add_argument("--max-boxes", type=_positive(int), default=400_000,
+    parser.add_argument("--every", type=positive(int), default=1, help="certify every N-th approach point")
+    parser.add_argument("--max-rounds", type=positive(int), default=60, help="branch-and-bound splitting rounds")
+    parser.add_argument("--max-boxes", type=positive(int), default=400_000,
                         help="most live boxes per batch of points (beyond it the points with the most are undecided)")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "outputs" / "reach_certificate",
                         help="output folder")
