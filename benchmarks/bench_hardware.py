@@ -44,8 +44,8 @@ from hardware.fuzz import fuzz_messages
 from hardware.launch import PROJECT_ROOT, RobotProcess, ephemeral_credentials, free_port, twin_spec
 from hardware.link import LinkSettings, read_secret
 from hardware.robot import compose_robot
+from pipeline.cli_args import positive
 from pipeline.config import compose
-from pipeline.consistency import positive
 
 WATCHDOG = 0.2
 HEARTBEAT = 0.05

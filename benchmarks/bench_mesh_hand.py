@@ -22,8 +22,8 @@ import mujoco
 import numpy as np
 import trimesh
 
+from pipeline.cli_args import positive
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages.hand_model import HandModel
 from stages.kinematics import quat_to_matrix_np

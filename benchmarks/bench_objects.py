@@ -20,7 +20,7 @@ from pathlib import Path
 
 import trimesh
 
-from pipeline.consistency import positive
+from pipeline.cli_args import positive
 from stages.object_families import FAMILIES, generate
 
 

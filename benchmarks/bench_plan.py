@@ -30,8 +30,8 @@ import time
 import torch
 from bench_plan_overhead import op_microseconds
 
+from pipeline.cli_args import positive
 from pipeline.config import available_options, compose
-from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages import plan
 from stages.errors import UserInputError

@@ -29,8 +29,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from pipeline.cli_args import positive
 from pipeline.config import compose
-from pipeline.consistency import positive
 from pipeline.runner import run_pipeline
 from stages import plan
 from stages.hand_model import HandModel

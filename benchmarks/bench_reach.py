@@ -29,8 +29,8 @@ import numpy as np
 import pinocchio as pin
 import torch
 
+from pipeline.cli_args import positive
 from pipeline.config import compose
-from pipeline.consistency import positive
 from stages import reach, sample
 from stages.hand_model import HandModel
 from stages.object_model import load_object

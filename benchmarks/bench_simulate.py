@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import trimesh
 
-from pipeline.consistency import positive
+from pipeline.cli_args import positive
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel, load_object
 from stages.simulate import GraspInput, SimulateParams, run

@@ -39,13 +39,14 @@ import csv
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
+from pipeline.cli_args import OneLineParser, output_folder, positive
 from pipeline.config import PROJECT_ROOT, available_options, compose
 from pipeline.contact_report import VERDICTS, palm_facing, verdict
 from pipeline.runner import run_pipeline
@@ -509,25 +510,6 @@ def _size(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def positive(kind: Callable[[str], Any]) -> Callable[[str], Any]:
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
-        return value
-
-    return parse
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, exit code 2
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def chosen_objects(parser: argparse.ArgumentParser, objects: Sequence[str] | None, hands: Sequence[str]) -> list[str]:
     """The objects asked for (None: every shipped object); an unknown object or hand is a one-line parser error."""
     chosen = list(objects) if objects else [o for o in available_options("object") if o != "custom"]
@@ -539,16 +521,6 @@ def chosen_objects(parser: argparse.ArgumentParser, objects: Sequence[str] | Non
             if v not in available_options(group):
                 parser.error(f"unknown {group} {v!r}: expected one of {available_options(group)}")
     return chosen
-
-
-def output_folder(parser: argparse.ArgumentParser, path: Path, flag: str) -> Path:
-    """``path`` made now, before the work whose results go there; one that cannot be made is a one-line
-    parser error (found after an hour of planning, it would lose that hour)."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        parser.error(f"{flag} {str(path)!r}: cannot make this folder ({exc.strerror or type(exc).__name__})")
-    return path
 
 
 def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts: int, overrides: Sequence[str],
@@ -588,7 +560,7 @@ def check_overrides_once(objects: Sequence[str], hands: Sequence[str], attempts:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog="python -m pipeline.consistency", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m pipeline.consistency", description=__doc__.splitlines()[0])
     parser.add_argument("--attempts", type=positive(int), default=5, help="planner attempts per object and hand")
     parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
     parser.add_argument("--hands", nargs="+", default=list(HANDS), help="hands (default: shadow barrett)")

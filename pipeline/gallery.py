@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.cli_args import output_folder
 from pipeline.config import PROJECT_ROOT, available_options, compose
-from pipeline.consistency import output_folder
 from pipeline.runner import RunResult, run_pipeline
 from stages.artifacts import Grasps, Heatmap, ReachMap, format_epsilon
 from stages.errors import UserInputError

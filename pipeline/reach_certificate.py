@@ -66,8 +66,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.cli_args import OneLineParser, output_folder, positive
 from pipeline.config import PROJECT_ROOT, compose
-from pipeline.consistency import HANDS, _Parser, check_overrides_once, chosen_objects, output_folder, positive
+from pipeline.consistency import HANDS, check_overrides_once, chosen_objects
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, ReachMap
 from stages.errors import UserInputError
 from stages.hand_model import HandModel
@@ -541,7 +542,7 @@ def write_csv(rows: Sequence[PairCertificate], path: Path) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog="python -m pipeline.reach_certificate", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="python -m pipeline.reach_certificate", description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=None, help="objects (default: every shipped object)")
     parser.add_argument("--hands", nargs="+", default=list(HANDS), help="hands (default: shadow barrett)")
     parser.add_argument("--every", type=positive(int), default=1, help="certify every N-th approach point")

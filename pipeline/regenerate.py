@@ -37,10 +37,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import NoReturn
 
 from tqdm import tqdm
 
+from pipeline.cli_args import OneLineParser
 from pipeline.config import PROJECT_ROOT, available_options
 
 #: Hands of the README's tables.
@@ -267,12 +267,6 @@ def regenerate(
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, exit code 2
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
-
-
 def chosen_steps(parser: argparse.ArgumentParser, steps: Sequence[Step], skip: Sequence[str],
                  only: Sequence[str]) -> list[Step]:
     """``steps`` without the skipped ones, or just the ``only`` ones; an unknown name is a one-line error."""
@@ -292,7 +286,7 @@ def chosen_steps(parser: argparse.ArgumentParser, steps: Sequence[Step], skip: S
 def main(argv: Sequence[str] | None = None) -> int:
     every = default_steps()
     names = ", ".join(s.name for s in every)
-    parser = _Parser(prog="python -m pipeline.regenerate",
+    parser = OneLineParser(prog="python -m pipeline.regenerate",
                      description="Remake every generated table and figure of the README in one run, in a staging "
                                  "folder; the project gets the remade files only when every step succeeded.")
     parser.add_argument("--skip", nargs="+", default=[], metavar="STEP", help=f"steps to leave out, of: {names}")
