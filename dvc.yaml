@@ -286,7 +286,9 @@ stages:
       - stages/errors.py
       - stages/grasp_contacts.py
       - stages/grasp_energy.py
+      - stages/grasp_finishing.py
       - stages/grasp_quality.py
+      - stages/grasp_space.py
       - stages/hand_metadata.py
       - stages/hand_model.py
       - stages/hand_primitives.py
@@ -298,6 +300,7 @@ stages:
       - stages/params.py
       - stages/plan.py
       - stages/reach.py
+      - stages/state_evaluation.py
       - stages/tracing.py
       - conf/object/${item.object}.yaml
       - conf/hand/${item.hand}.yaml

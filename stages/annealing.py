@@ -3,8 +3,8 @@
 This module holds the annealer of GraspIt's eigengrasp planner (Ciocarlie and
 Allen; ``SimAnn`` in GraspIt) without anything grasp-specific: the cooling
 schedule, the neighbour generator, the acceptance rule and the per-chain list of
-best distinct states. :mod:`stages.plan` puts the grasp search space and the
-energies around it.
+best distinct states. :mod:`stages.plan` puts the grasp search space (:mod:`stages.grasp_space`) and the
+evaluation of states (:mod:`stages.state_evaluation`) around it.
 
 Schedule (Ingber's, GraspIt's defaults): a chain's step counter ``k`` starts at
 ``K0 = 30000`` and advances by one after every *legal* step (a neighbour that is

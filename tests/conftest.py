@@ -226,3 +226,21 @@ def mujoco_finger_overlap(hand: HandModel, q: np.ndarray) -> float:
             depth = max(depth, -float(c.dist))
     return depth
 
+
+@pytest.fixture(scope="session")
+def box_case(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A 4.5 x 4.5 x 14 cm box whose top face carries a button (the functional part), pressed down by the index."""
+    from plan_cases import make_box_case
+
+    return make_box_case(tmp_path_factory.mktemp("box") / "tall_box.stl")
+
+
+@pytest.fixture(scope="session")
+def box_planned(box_case: dict[str, Any]) -> Any:
+    """The box planned by the default planner, 5 attempts (:data:`plan_cases.BOX_PLAN`)."""
+    from plan_cases import BOX_PLAN
+
+    from stages import plan
+
+    c = box_case
+    return plan.run(BOX_PLAN, c["samples"], c["reach"], c["heatmap"], c["obj"], c["hand"], c["finger"], seed=0)

@@ -319,3 +319,26 @@ def test_with_self_collision_closing_fingers_stop_on_the_other_fingers(name: str
     # Nothing but fingers is in reach: a finger short of its closing limits stopped on another finger.
     short = result.touched[torch.as_tensor(apart)]
     assert bool(short.any()) and not bool(crossing.touched.any())
+
+
+def test_per_dof_closing_wraps_past_a_touching_link() -> None:
+    """The planner's closing (GraspIt's rule: a DOF stops when a link it moves touches) keeps every
+    invariant of this module's checks, never closes less than the finger-wise rule, and curls J0
+    on where a proximal phalanx touched first."""
+    cyl = trimesh.creation.cylinder(radius=0.025, height=0.10, sections=48)
+    hand = hand_of("shadow")
+    R_palm_obj = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    T = torch.linalg.inv(pose(R_palm_obj, [0.01, -0.0085 - 0.004 - 0.025, 0.10])).repeat(3, 1, 1)
+    T[1, :3, 3] += torch.tensor([0.0, 0.004, 0.0])
+    T[2, :3, 3] += torch.tensor([0.01, 0.0, 0.0])
+    q = torch.zeros(3, hand.n_joints, dtype=torch.float64)
+    q[:, hand.joint_names.index("THJ4")] = 0.6
+    sdf = grid_of(cyl)
+    whole = close_fingers(hand, q, T, sdf, keep_fingers=("ff",), touch=TOUCH)
+    per_dof = close_fingers(hand, q, T, sdf, keep_fingers=("ff",), touch=TOUCH, per_dof=True)
+    check_closed(hand, cyl, sdf, q, T, per_dof, keep=("ff",))
+    check_contacts(cyl, per_dof)
+    a_whole, a_dof = hand.dofs_from_joints(whole.q), hand.dofs_from_joints(per_dof.q)
+    j0 = [hand.dof_names.index(n) for n in ("MFJ0", "RFJ0")]
+    assert bool((a_dof[:, j0] >= a_whole[:, j0] - 1e-9).all())
+    assert bool((a_dof[:, j0] > a_whole[:, j0] + 0.05).any()), "no finger curled on past a touching link"
