@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from stages.annealing import SearchVariables
 from stages.hand_model import HandModel
+from stages.kinematics import axis_angle_matrix
 
 #: GraspIt's axis-angle position space: (min, max, jump), metres and radians, and circularity.
 TRANSLATION_SPACE = ((-0.25, 0.25, 0.15), (-0.25, 0.25, 0.15), (-0.25, 0.35, 0.15))
@@ -40,15 +41,7 @@ def rotation_from_axis_angle(theta: torch.Tensor, phi: torch.Tensor, alpha: torc
     """Rotations (..., 3, 3) by ``alpha`` about the unit axis of polar angle ``theta`` and azimuth ``phi``."""
     st = torch.sin(theta)
     axis = torch.stack([st * torch.cos(phi), st * torch.sin(phi), torch.cos(theta)], dim=-1)
-    x, y, z = axis.unbind(-1)
-    c, s = torch.cos(alpha), torch.sin(alpha)
-    v = 1.0 - c
-    rows = (
-        (c + x * x * v, x * y * v - z * s, x * z * v + y * s),
-        (y * x * v + z * s, c + y * y * v, y * z * v - x * s),
-        (z * x * v - y * s, z * y * v + x * s, c + z * z * v),
-    )
-    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+    return axis_angle_matrix(axis, alpha)
 
 
 def axis_angle_from_rotation(R: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ def quat_to_matrix_np(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def axis_angle_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rodrigues rotation about unit ``axis`` (3,) by ``angle`` (...,) -> (..., 3, 3)."""
+    """Rodrigues rotation about unit ``axis`` (3,) or (..., 3) by ``angle`` (...,) -> (..., 3, 3), broadcast."""
     x, y, z = axis.unbind(-1)
     c, s = torch.cos(angle), torch.sin(angle)
     v = 1.0 - c
