@@ -24,6 +24,11 @@ from pipeline.store import ArtifactStore
 from stages.hand_model import HandModel
 
 
+def hand_of(name: str) -> HandModel:
+    """A shipped hand by its config name (``shadow``, ``barrett``)."""
+    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
+
+
 @pytest.fixture(scope="module")
 def scan() -> tuple[Any, Any]:
     """The YCB power drill scan and 300 approach points on it (figure and recording tests)."""

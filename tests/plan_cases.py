@@ -9,18 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import trimesh
+from conftest import hand_of
 
-from pipeline.config import compose
 from stages import cluster, reach, sample
-from stages.hand_model import HandModel
 from stages.object_model import load_object
 from stages.plan import PlanParams
-
-
-def hand_of(name: str) -> HandModel:
-    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
-
-
 
 BUTTON = {"box": {"center": [0.0, 0.0, 0.07], "half_extents": [0.008, 0.008, 0.003]}}
 

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import mujoco_finger_overlap
+from conftest import hand_of, mujoco_finger_overlap
 
-from pipeline.config import compose
 from stages.autograsp import AutoGraspResult, close_fingers, closing_dofs, finger_sphere_masks
 from stages.errors import HandSpecError
 from stages.hand_model import HandModel
@@ -22,10 +21,6 @@ TOUCH = 0.0002
 
 
 @cache
-def hand_of(name: str) -> HandModel:
-    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
-
-
 def grid_of(mesh: trimesh.Trimesh) -> SDFGrid:
     spec = sdf_grid_spec(mesh, SPACING, 0.02)
     return SDFGrid(compute_sdf_grid(mesh, spec), spec.origin, spec.spacing)

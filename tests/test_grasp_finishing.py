@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import mujoco_finger_overlap
-from plan_cases import BOX_PLAN, hand_of
+from conftest import hand_of, mujoco_finger_overlap
+from plan_cases import BOX_PLAN
 
 from pipeline.config import compose
 from stages import cluster, grasp_finishing, plan, reach, sample, state_evaluation

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from plan_cases import hand_of
+from conftest import hand_of
 from scipy.spatial.transform import Rotation
 
 from stages import grasp_space

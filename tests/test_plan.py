@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from conftest import run
-from plan_cases import BOX_PLAN, hand_of
+from conftest import hand_of, run
+from plan_cases import BOX_PLAN
 
 from pipeline.config import compose
 from pipeline.store import ArtifactStore

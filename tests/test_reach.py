@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import hand_of
 
 from pipeline.config import compose
 from stages import reach, sample
@@ -18,10 +19,6 @@ from stages.object_model import load_object
 
 PARAMS = reach.ReachParams(trials=16)
 SAMPLE = sample.SampleParams(points=200, surface_samples=6000, sdf_spacing=0.003, sdf_margin=0.03)
-
-
-def hand_of(name: str) -> HandModel:
-    return HandModel.load(compose([f"+hand={name}"])["hand"]["metadata"])
 
 
 @pytest.fixture(scope="module")

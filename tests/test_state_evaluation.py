@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from plan_cases import hand_of
+from conftest import hand_of
 
 from stages import grasp_space, plan, state_evaluation
 from stages.grasp_energy import EnergyWeights, PalmEnergyParams
