@@ -15,7 +15,9 @@ GraspIt, whose auto-grasp closes once from the annealed posture: the annealer's 
 rewards contacts on the surface, not their opposition, so a low-energy posture can miss closure
 by a few degrees of one finger (measured on the spray and drill: holding epsilon 0 with palm,
 middle, ring and thumb all touching). The retries only ever turn a failing grasp into a
-functional one; :func:`finish` runs the whole sequence.
+functional one; :func:`finish` runs the whole sequence. What these steps need of the object-hand pair
+(the hand, its energy on the object, the functional finger and part, the stage's parameters, the
+metrics' friction and torque scale) travels as one :class:`FinishTask`.
 """
 
 from __future__ import annotations
@@ -74,6 +76,38 @@ class Finished:
         return self.pad_on_part(params) & (self.terms["penetration"] <= params.max_penetration)
 
 
+@dataclass(frozen=True)
+class FinishTask:
+    """What finishing needs of one object-hand pair, in the hand's dtype.
+
+    Attributes:
+        hand: the hand.
+        energy: its hybrid energy and legality on the object (SDF grid, functional-part samples,
+            holding spheres).
+        finger: the functional finger.
+        params: the plan stage's parameters (tolerances, closing, retries).
+        functional_point: (3,) the functional meeting point, object frame, metres.
+        direction: (3,) the function direction t (unit).
+        object_center: (3,) the object's bounding-box centre, metres: the torque origin of the metrics.
+        object_radius: the object's radius about it, metres: the metrics' torque scale.
+        friction: Coulomb coefficient of the metrics.
+    """
+
+    hand: HandModel
+    energy: GraspEnergy
+    finger: str
+    params: PlanParams
+    functional_point: np.ndarray
+    direction: np.ndarray
+    object_center: np.ndarray
+    object_radius: float
+    friction: float
+
+    def tensor(self, v: np.ndarray) -> torch.Tensor:
+        """``v`` as a tensor of the hand's dtype and device."""
+        return torch.as_tensor(v, dtype=self.hand.dtype, device=self.hand.device)
+
+
 def pad_segment(hand: HandModel, finger: str, q: torch.Tensor, T_object_palm: torch.Tensor) -> torch.Tensor:
     """Points (B, PAD_SAMPLES, 3) along the finger's pad segment (``pad.span``), object frame."""
     f = hand.finger_index(finger)
@@ -84,25 +118,17 @@ def pad_segment(hand: HandModel, finger: str, q: torch.Tensor, T_object_palm: to
 
 
 def functional_metrics(
-    hand: HandModel, energy: GraspEnergy, finger: str, q: torch.Tensor, T_object_palm: torch.Tensor, t: torch.Tensor
+    task: FinishTask, q: torch.Tensor, T_object_palm: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pad segment to the functional part's samples (B,) metres, and the pad normal's angle to t (B,) radians."""
+    hand, finger = task.hand, task.finger
     pad = pad_segment(hand, finger, q, T_object_palm)  # (B, P, 3)
-    d = torch.cdist(pad, energy.part_points.unsqueeze(0).expand(pad.shape[0], -1, -1)).amin(dim=(-1, -2))
+    d = torch.cdist(pad, task.energy.part_points.unsqueeze(0).expand(pad.shape[0], -1, -1)).amin(dim=(-1, -2))
     n_pad = hand.pads(q, T_object_palm).normal[:, hand.finger_index(finger)]
-    return d, torch.arccos(torch.clamp(n_pad @ t, -1.0, 1.0))
+    return d, torch.arccos(torch.clamp(n_pad @ task.tensor(task.direction), -1.0, 1.0))
 
 
-def refine_functional_finger(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
-    q: torch.Tensor,
-    T_object_palm: torch.Tensor,
-    functional_point: np.ndarray,
-    direction: np.ndarray,
-    params: PlanParams,
-) -> torch.Tensor:
+def refine_functional_finger(task: FinishTask, q: torch.Tensor, T_object_palm: torch.Tensor) -> torch.Tensor:
     """Joints (B, n_joints): the functional finger re-solved onto the functional part where it is not on it.
 
     For grasps whose pad is not within the functional tolerances, the reach stage's pad IK
@@ -111,24 +137,24 @@ def refine_functional_finger(
     DOF when it meets the functional tolerances and the palm and finger spheres penetrate at most
     ``penetration_tolerance``. Other grasps keep ``q``.
     """
-    t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
-    dist, angle = functional_metrics(hand, energy, finger, q, T_object_palm, t)
+    hand, params = task.hand, task.params
+    t = task.tensor(task.direction)
+    dist, angle = functional_metrics(task, q, T_object_palm)
     angle_tol = math.radians(params.functional_angle_deg)
     todo = ~((dist <= params.functional_distance) & (angle <= angle_tol))
     if not bool(todo.any()):
         return q
-    chain = FingerChain(hand, finger)
+    chain = FingerChain(hand, task.finger)
     a_full = hand.dofs_from_joints(q[todo])
     T = T_object_palm[todo]
     R, p = T[:, :3, :3], T[:, :3, 3]
-    f = torch.as_tensor(functional_point, dtype=hand.dtype, device=hand.device)
-    target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
+    target = (R.transpose(-1, -2) @ (task.tensor(task.functional_point) - p).unsqueeze(-1)).squeeze(-1)
     res = solve_pad_ik(chain, target, t @ R, a_full[:, chain.dofs], ReachParams(), refine_roll=False)
     a_new = a_full.clone()
     a_new[:, chain.dofs] = res.dofs
     q_new = hand.clamp_joints(hand.joints_from_dofs(a_new))
-    d_new, ang_new = functional_metrics(hand, energy, finger, q_new, T, t)
-    free = penetration_depth(chain, res.dofs, T, energy.sdf) <= params.penetration_tolerance
+    d_new, ang_new = functional_metrics(task, q_new, T)
+    free = penetration_depth(chain, res.dofs, T, task.energy.sdf) <= params.penetration_tolerance
     ok = (d_new <= params.functional_distance) & (ang_new <= angle_tol) & free
     out = q.clone()
     rows = torch.nonzero(todo).flatten()[ok]
@@ -136,9 +162,7 @@ def refine_functional_finger(
     return out
 
 
-def approach_to_contact(
-    hand: HandModel, energy: GraspEnergy, q: torch.Tensor, T_object_palm: torch.Tensor, params: PlanParams
-) -> torch.Tensor:
+def approach_to_contact(task: FinishTask, q: torch.Tensor, T_object_palm: torch.Tensor) -> torch.Tensor:
     """Palm poses (B, 4, 4) moved along the palm's approach axis until the palm touches (GraspIt's approachToContact).
 
     The hand moves in steps of ``APPROACH_STEP`` up to ``approach_distance``; it stops at the first
@@ -146,6 +170,7 @@ def approach_to_contact(
     penetrates deeper than ``penetration_tolerance`` on the way. A hand whose palm makes no such
     contact keeps its pose (GraspIt: "grasp from the initial position").
     """
+    hand, params = task.hand, task.params
     if params.approach_distance <= 0:
         return T_object_palm
     B = q.shape[0]
@@ -155,7 +180,7 @@ def approach_to_contact(
     T = T_object_palm.unsqueeze(1).repeat(1, n + 1, 1, 1)
     T[..., :3, 3] = T[..., :3, 3] + s.view(1, -1, 1) * axis
     centers = hand.spheres(q.unsqueeze(1).expand(-1, n + 1, -1), T)  # (B, K, S, 3)
-    d, _ = energy.sdf(centers)
+    d, _ = task.energy.sdf(centers)
     gap = d - hand.sphere_radius
     palm = hand.sphere_body == hand.palm_body
     palm_gap = torch.where(palm, gap, torch.inf).amin(dim=-1)  # (B, K)
@@ -167,21 +192,14 @@ def approach_to_contact(
 
 
 def finish(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
+    task: FinishTask,
     T_object_palm: torch.Tensor,
     q: torch.Tensor,
-    params: PlanParams,
-    functional_point: np.ndarray,
-    direction: np.ndarray,
-    object_center: np.ndarray,
-    object_radius: float,
-    friction: float,
     generator: torch.Generator,
     groups: np.ndarray | None = None,
 ) -> Finished:
-    """Auto-grasp (fingers other than ``finger`` close until contact), every metric, and the holding retries.
+    """Palm poses (B, 4, 4) and joints (B, n_joints) finished: auto-grasp (the fingers other than the functional
+    one close until contact), every metric, and the holding retries.
 
     The hand first approaches to contact (:func:`approach_to_contact`), the functional finger is
     re-solved onto the part where needed (:func:`refine_functional_finger`), then the other fingers
@@ -193,57 +211,45 @@ def finish(
     (:func:`retry_palm_first`), and with ``params.palm_first_near`` so are the grasps near the part in
     attempts that still have no functional grasp (:func:`rescue_targets`).
     """
-    T_object_palm = approach_to_contact(hand, energy, q, T_object_palm, params)
+    params = task.params
+    T_object_palm = approach_to_contact(task, q, T_object_palm)
     if params.refine_functional:
-        q = refine_functional_finger(hand, energy, finger, q, T_object_palm, functional_point, direction, params)
-    done = close_and_measure(hand, energy, finger, T_object_palm, q, params, direction, object_center, object_radius,
-                             friction)
+        q = refine_functional_finger(task, q, T_object_palm)
+    done = close_and_measure(task, T_object_palm, q)
     if params.holding_retries > 0:
-        done = retry_holding(hand, energy, finger, T_object_palm, q, done, params, direction, object_center,
-                             object_radius, friction, generator, groups, functional_point)
+        done = retry_holding(task, T_object_palm, q, done, generator, groups)
     if params.palm_first_retries > 0:
-        done = retry_palm_first(hand, energy, finger, done, params, direction, functional_point, object_center,
-                                object_radius, friction, generator, groups)
+        done = retry_palm_first(task, done, generator, groups)
         if params.palm_first_near > 0:
-            done = retry_palm_first(hand, energy, finger, done, params, direction, functional_point, object_center,
-                                    object_radius, friction, generator, groups, rescue_targets(done, params, groups))
+            done = retry_palm_first(task, done, generator, groups, rescue_targets(done, params, groups))
     return done
 
 
 def close_and_measure(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
-    T_object_palm: torch.Tensor,
-    q: torch.Tensor,
-    params: PlanParams,
-    direction: np.ndarray,
-    object_center: np.ndarray,
-    object_radius: float,
-    friction: float,
-    holding_only: bool = False,
+    task: FinishTask, T_object_palm: torch.Tensor, q: torch.Tensor, holding_only: bool = False
 ) -> Finished:
-    """Close the fingers other than ``finger`` from ``q`` (B, n_joints) at the palm poses, and measure the grasps.
+    """Close the fingers other than the functional one from ``q`` (B, n_joints) at the palm poses (B, 4, 4), and
+    measure the grasps.
 
     With ``holding_only`` the epsilon and volume of all contacts (functional finger included) are not
     computed (left 0), nor the holding volume (NaN): the holding retries rank their variants by the
     holding epsilon alone.
     """
+    hand, energy, params = task.hand, task.energy, task.params
     res = close_fingers(
-        hand, q, T_object_palm, energy.sdf, keep_fingers=[finger], step=params.close_step, touch=params.touch,
+        hand, q, T_object_palm, energy.sdf, keep_fingers=[task.finger], step=params.close_step, touch=params.touch,
         contact_distance=params.contact_distance, per_dof=True, self_collision=params.self_collision,
     )
     qc = res.q
     terms = energy(qc, T_object_palm)
-    t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
-    d, angle = functional_metrics(hand, energy, finger, qc, T_object_palm, t)
+    d, angle = functional_metrics(task, qc, T_object_palm)
     contacts = sphere_contacts(hand, qc, T_object_palm, energy.sdf, params.contact_distance)
     dist, points, push, touching = contacts.distance, contacts.points, contacts.push, contacts.touching
     # Fingers crossing each other count as penetration too (re-solving the functional finger onto the part
     # can move it into a holding finger; closing stops on other fingers but cannot undo that).
     penetration = torch.maximum((hand.sphere_radius - dist).amax(dim=-1), terms.self_overlap)
-    center_t = torch.as_tensor(object_center, dtype=hand.dtype, device=hand.device)
-    kw = dict(friction=friction, object_center=center_t, object_radius=object_radius, edges=params.cone_edges)
+    kw = dict(friction=task.friction, object_center=task.tensor(task.object_center),
+              object_radius=task.object_radius, edges=params.cone_edges)
     if holding_only:
         eps, vol = torch.zeros_like(dist[:, 0]), torch.zeros_like(dist[:, 0])
     else:
@@ -283,20 +289,12 @@ def holding_dofs(hand: HandModel, finger: str) -> list[int]:
 
 
 def retry_holding(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
+    task: FinishTask,
     T_object_palm: torch.Tensor,
     q_open: torch.Tensor,
     done: Finished,
-    params: PlanParams,
-    direction: np.ndarray,
-    object_center: np.ndarray,
-    object_radius: float,
-    friction: float,
     generator: torch.Generator,
     groups: np.ndarray | None = None,
-    functional_point: np.ndarray | None = None,
 ) -> Finished:
     """Re-close functional grasps whose holding contacts lack force closure from perturbed holding postures.
 
@@ -308,7 +306,7 @@ def retry_holding(
     closing DOF among them (:func:`stages.autograsp.closing_dofs`) open by ``retry_spread`` more,
     clamped to the limits; the functional finger keeps its joints in ``q_open`` (B, n_joints), the
     pre-closing joints. In the first half of the variants the palm stays; in the second half (with
-    ``params.retry_shift`` > 0 and ``functional_point``) it moves by a uniform offset of up to
+    ``params.retry_shift`` > 0) it moves by a uniform offset of up to
     ``retry_shift`` m along each palm axis and turns by up to ``10 * retry_shift`` rad about each,
     and the functional finger is re-solved onto the part where the move took it off
     (:func:`refine_functional_finger`): a one-DOF finger such as the Barrett's closes onto the same
@@ -320,6 +318,7 @@ def retry_holding(
     ``groups`` (B,) (the attempt of each grasp), grasps of a group that already holds a functional
     grasp are not retried: the attempt's result is a functional grasp either way.
     """
+    hand, finger, params = task.hand, task.finger, task.params
     todo = retry_targets(done, params, groups)
     dofs = holding_dofs(hand, finger)
     if len(todo) == 0 or not dofs:
@@ -343,17 +342,15 @@ def retry_holding(
     own = torch.as_tensor(hand.finger_joints[finger], device=hand.device)
     q_var[:, own] = q_open[rows][:, own]
     T_var = T_object_palm[rows]
-    if params.retry_shift > 0 and functional_point is not None:
+    if params.retry_shift > 0:
         # The second half of the variants also moves the palm by up to retry_shift along each palm axis and
         # turns it by up to 10 * retry_shift rad about each; the functional finger is re-solved onto the part.
         half = torch.arange(len(rows), device=hand.device) % V >= V // 2
         T_var = shift_palm(T_var, params.retry_shift, half, generator)
-        q_var = refine_functional_finger(hand, energy, finger, q_var, T_var, functional_point, direction, params)
-    var = close_and_measure(hand, energy, finger, T_var, q_var, params, direction, object_center,
-                            object_radius, friction, holding_only=True)
+        q_var = refine_functional_finger(task, q_var, T_var)
+    var = close_and_measure(task, T_var, q_var, holding_only=True)
     score = np.where(var.usable(params), var.epsilon_holding, 0.0)
-    return keep_best_variants(hand, energy, finger, done, todo, T_var, q_var, score, params, direction,
-                              object_center, object_radius, friction)
+    return keep_best_variants(task, done, todo, T_var, q_var, score)
 
 
 def unsolved(done: Finished, params: PlanParams, groups: np.ndarray | None) -> np.ndarray:
@@ -378,19 +375,7 @@ def rescue_targets(done: Finished, params: PlanParams, groups: np.ndarray | None
 
 
 def keep_best_variants(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
-    done: Finished,
-    todo: np.ndarray,
-    T_var: torch.Tensor,
-    q_var: torch.Tensor,
-    score: np.ndarray,
-    params: PlanParams,
-    direction: np.ndarray,
-    object_center: np.ndarray,
-    object_radius: float,
-    friction: float,
+    task: FinishTask, done: Finished, todo: np.ndarray, T_var: torch.Tensor, q_var: torch.Tensor, score: np.ndarray
 ) -> Finished:
     """``done`` with each grasp ``todo[i]`` replaced by its best-scoring variant, where that scores above 0.
 
@@ -404,9 +389,8 @@ def keep_best_variants(
     won = np.nonzero(score[np.arange(len(todo)), best] > 0)[0]
     if len(won) == 0:
         return done
-    pick = torch.as_tensor(won * V + best[won], device=hand.device)
-    var = close_and_measure(hand, energy, finger, T_var[pick], q_var[pick], params, direction,
-                            object_center, object_radius, friction)
+    pick = torch.as_tensor(won * V + best[won], device=task.hand.device)
+    var = close_and_measure(task, T_var[pick], q_var[pick])
     return replace_rows(done, todo[won], var)
 
 
@@ -439,14 +423,7 @@ def shift_palm(
 
 
 def palm_first(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
-    T_object_palm: torch.Tensor,
-    q: torch.Tensor,
-    params: PlanParams,
-    functional_point: np.ndarray,
-    direction: np.ndarray,
+    task: FinishTask, T_object_palm: torch.Tensor, q: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Palm poses (B, 4, 4), joints (B, n_joints) and which succeeded (B,): the grasps re-placed palm first.
 
@@ -461,6 +438,7 @@ def palm_first(
     meets the functional tolerances with the palm and functional finger within
     ``penetration_tolerance``; the other fingers are left open, to be closed by the caller.
     """
+    hand, energy, finger, params = task.hand, task.energy, task.finger, task.params
     B = q.shape[0]
     a = hand.dofs_from_joints(q)
     for name, closing in closing_dofs(hand).items():
@@ -494,16 +472,15 @@ def palm_first(
     T_new = T_object_palm.clone()
     T_new[:, :3, 3] = T_new[:, :3, 3] + s.unsqueeze(-1) * axis
     chain = FingerChain(hand, finger)
-    t = torch.as_tensor(direction, dtype=hand.dtype, device=hand.device)
-    f = torch.as_tensor(functional_point, dtype=hand.dtype, device=hand.device)
+    t = task.tensor(task.direction)
     R, p = T_new[:, :3, :3], T_new[:, :3, 3]
-    target = (R.transpose(-1, -2) @ (f - p).unsqueeze(-1)).squeeze(-1)
+    target = (R.transpose(-1, -2) @ (task.tensor(task.functional_point) - p).unsqueeze(-1)).squeeze(-1)
     a_open = hand.dofs_from_joints(q_open)
     res = solve_pad_ik(chain, target, t @ R, a_open[:, chain.dofs], ReachParams(), refine_roll=True)
     T_new = T_new @ roll_about_approach(chain, res.roll)
     a_open[:, chain.dofs] = res.dofs
     q_new = hand.clamp_joints(hand.joints_from_dofs(a_open))
-    dist, angle = functional_metrics(hand, energy, finger, q_new, T_new, t)
+    dist, angle = functional_metrics(task, q_new, T_new)
     free = penetration_depth(chain, res.dofs, T_new, energy.sdf) <= params.penetration_tolerance
     ok = touching & (dist <= params.functional_distance)
     ok &= (angle <= math.radians(params.functional_angle_deg)) & free
@@ -511,16 +488,8 @@ def palm_first(
 
 
 def retry_palm_first(
-    hand: HandModel,
-    energy: GraspEnergy,
-    finger: str,
+    task: FinishTask,
     done: Finished,
-    params: PlanParams,
-    direction: np.ndarray,
-    functional_point: np.ndarray,
-    object_center: np.ndarray,
-    object_radius: float,
-    friction: float,
     generator: torch.Generator,
     groups: np.ndarray | None = None,
     todo: np.ndarray | None = None,
@@ -537,6 +506,7 @@ def retry_palm_first(
     ``max_penetration`` replaces the grasp; grasps no variant closes stay as they are. ``todo``
     (indices) names other grasps to re-grasp instead (:func:`rescue_targets`).
     """
+    hand, params = task.hand, task.params
     todo = retry_targets(done, params, groups) if todo is None else todo
     V = params.palm_first_retries
     if len(todo) == 0 or V == 0:
@@ -546,13 +516,11 @@ def retry_palm_first(
     moved = torch.arange(len(rows), device=hand.device) % V > 0
     T0 = shift_palm(T0, params.palm_first_shift, moved, generator)
     q0 = torch.as_tensor(done.joints, dtype=hand.dtype, device=hand.device)[rows]
-    T_var, q_var, ok = palm_first(hand, energy, finger, T0, q0, params, functional_point, direction)
+    T_var, q_var, ok = palm_first(task, T0, q0)
     ok_rows = torch.nonzero(ok).flatten()
     if len(ok_rows) == 0:
         return done
-    var = close_and_measure(hand, energy, finger, T_var[ok_rows], q_var[ok_rows], params, direction,
-                            object_center, object_radius, friction, holding_only=True)
+    var = close_and_measure(task, T_var[ok_rows], q_var[ok_rows], holding_only=True)
     score = np.zeros(len(rows))
     score[ok_rows.cpu().numpy()] = np.where(var.usable(params), var.epsilon_holding, 0.0)
-    return keep_best_variants(hand, energy, finger, done, todo, T_var, q_var, score, params, direction,
-                              object_center, object_radius, friction)
+    return keep_best_variants(task, done, todo, T_var, q_var, score)

@@ -71,7 +71,7 @@ from stages.annealing import ChainResult, Schedule, run_chains, select_distinct
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.errors import ConfigError, StageInputError
 from stages.grasp_energy import EnergyWeights, PalmEnergyParams
-from stages.grasp_finishing import Finished, finish
+from stages.grasp_finishing import Finished, FinishTask, finish
 from stages.grasp_space import GraspSpace, state_distance
 from stages.hand_model import HandModel
 from stages.kinematics import MATMUL_BATCH
@@ -498,6 +498,9 @@ def _run(
 
     energy64 = GraspEnergy(hand, samples, scores, finger, weights, palm, params.self_collision)
     friction = obj.friction if params.friction is None else params.friction
+    # Finishing in the hand's dtype.
+    task = FinishTask(hand, energy64, finger, params, obj.functional_point, obj.function_direction, center, radius,
+                      friction)
 
     def distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return state_distance(a, b, radius)
@@ -537,10 +540,7 @@ def _run(
             )
         T, _, q = space.decode(states)
         attempt = np.asarray(attempt_of, dtype=np.int64)
-        done = finish(
-            hand, energy64, finger, T, q, params, obj.functional_point, obj.function_direction, center, radius,
-            friction, generator=gen, groups=attempt,
-        )
+        done = finish(task, T, q, gen, groups=attempt)
         return AttemptBatch(
             done, attempt, torch.cat(planned).cpu().numpy(), torch.cat(found).cpu().numpy(),
             chains.trace_energy.reshape(A, C, -1).cpu().numpy().astype(np.float32), chains.trace_round.cpu().numpy(),

@@ -30,7 +30,7 @@ f64 = torch.float64
 def test_approach_to_contact_stops_when_the_palm_touches(box_case: dict[str, Any]) -> None:
     hand, samples = box_case["hand"], box_case["samples"]
     energy = state_evaluation.GraspEnergy(hand, samples, box_case["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
-                              PalmEnergyParams(), self_collision=True)
+                                          PalmEnergyParams(), self_collision=True)
     grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
     # The palm facing the box's -x face at the middle, 6 mm (placement standoff 2 mm + 4 mm) away,
     # the fingers straight; and the same hand turned away from the box.
@@ -41,7 +41,10 @@ def test_approach_to_contact_stops_when_the_palm_touches(box_case: dict[str, Any
     away[:, :3, :3] = away[:, :3, :3] @ torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=f64))
     q = hand.clamp_joints(torch.zeros(2, hand.n_joints, dtype=f64))
     params = plan.PlanParams()
-    out = grasp_finishing.approach_to_contact(hand, energy, q, torch.cat([T, away]), params)
+    obj = box_case["obj"]
+    task = grasp_finishing.FinishTask(hand, energy, "ff", params, obj.functional_point, obj.function_direction,
+                                      np.zeros(3), 0.1, 0.6)
+    out = grasp_finishing.approach_to_contact(task, q, torch.cat([T, away]))
     palm = hand.sphere_body == hand.palm_body
     gap0 = float((grid(hand.spheres(q[:1], T))[0] - hand.sphere_radius)[0][palm].min())
     gap = grid(hand.spheres(q, out))[0] - hand.sphere_radius
@@ -75,7 +78,7 @@ def test_holding_retries_only_turn_failures_into_verified_closure(
     c = box_case
     hand, samples, obj = c["hand"], c["samples"], c["obj"]
     energy = state_evaluation.GraspEnergy(hand, samples, c["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
-                              PalmEnergyParams(), self_collision=True)
+                                          PalmEnergyParams(), self_collision=True)
     T = torch.as_tensor(box_planned.T_object_palm)
     # Start from the planned grasps with the holding fingers wide open and the thumb turned away, so
     # that a plain closing often misses closure.
@@ -86,8 +89,9 @@ def test_holding_retries_only_turn_failures_into_verified_closure(
     center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
     radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
     def finish(params: plan.PlanParams) -> grasp_finishing.Finished:
-        return grasp_finishing.finish(hand, energy, "ff", T, q_open, params, obj.functional_point, obj.function_direction,
-                           center, radius, 0.6, generator=torch.Generator().manual_seed(0))
+        task = grasp_finishing.FinishTask(hand, energy, "ff", params, obj.functional_point, obj.function_direction,
+                                          center, radius, 0.6)
+        return grasp_finishing.finish(task, T, q_open, torch.Generator().manual_seed(0))
 
     # The palm-first retries are off here: they have their own test.
     params = dataclasses.replace(BOX_PLAN, retry_shift=shift, palm_first_retries=0)
@@ -159,7 +163,7 @@ def barrett_spray() -> dict[str, Any]:
                       obj, hand, finger, seed=0)
     scores = plan.check_inputs(samples, reach_map, heatmap, obj, hand, finger, params.omega)
     energy = state_evaluation.GraspEnergy(hand, samples, scores, finger, params.energy_weights(hand),
-                              PalmEnergyParams(params.omega, params.max_energy, params.palm_score_gain), True)
+                                          PalmEnergyParams(params.omega, params.max_energy, params.palm_score_gain), True)
     return {"obj": obj, "hand": hand, "samples": samples, "finger": finger, "grasps": grasps, "energy": energy,
             "params": params}
 
@@ -171,9 +175,9 @@ def finish_barrett_spray(c: dict[str, Any], p: plan.PlanParams, T_object_palm: n
     center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
     radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
     T = g.T_object_palm if T_object_palm is None else T_object_palm
-    return grasp_finishing.finish(c["hand"], c["energy"], c["finger"], torch.as_tensor(T), torch.as_tensor(g.joints), p,
-                       obj.functional_point, obj.function_direction, center, radius, obj.friction,
-                       generator=torch.Generator().manual_seed(0))
+    task = grasp_finishing.FinishTask(c["hand"], c["energy"], c["finger"], p, obj.functional_point,
+                                      obj.function_direction, center, radius, obj.friction)
+    return grasp_finishing.finish(task, torch.as_tensor(T), torch.as_tensor(g.joints), torch.Generator().manual_seed(0))
 
 
 def assert_regrasped_palm_first(c: dict[str, Any], done: grasp_finishing.Finished, rows: np.ndarray) -> None:

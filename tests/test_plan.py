@@ -98,7 +98,7 @@ def test_grasp_energies_are_recomputed_from_the_stored_state(box_planned: Grasps
     c = box_case
     weights = EnergyWeights(0.75, 0.2, 0.05)
     energy = state_evaluation.GraspEnergy(c["hand"], c["samples"], c["heatmap"].point_refined, "ff", weights, PalmEnergyParams(),
-                              self_collision=True)
+                                          self_collision=True)
     terms = energy(torch.as_tensor(box_planned.joints), torch.as_tensor(box_planned.T_object_palm))
     assert np.allclose(terms.energy.numpy(), box_planned.energy, atol=1e-9)
     assert np.allclose(terms.contact.numpy(), box_planned.energy_contact, atol=1e-9)

@@ -22,7 +22,7 @@ f64 = torch.float64
 def test_collider_matches_the_sdf_grid(box_case: dict[str, Any]) -> None:
     hand, samples = box_case["hand"], box_case["samples"]
     energy = state_evaluation.GraspEnergy(hand, samples, box_case["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
-                              PalmEnergyParams(), self_collision=True)
+                                          PalmEnergyParams(), self_collision=True)
     grid = SDFGrid(samples.sdf_values, samples.sdf_origin, samples.sdf_spacing)
     gen = torch.Generator().manual_seed(3)
     x = (torch.rand(2000, 3, generator=gen, dtype=f64) - 0.5) * torch.tensor([0.1, 0.1, 0.2], dtype=f64)
@@ -105,7 +105,7 @@ def test_annealed_states_are_never_in_collision(box_case: dict[str, Any]) -> Non
     hand32 = HandModel(hand.meta, dtype=torch.float32)
     space = grasp_space.GraspSpace.build(hand, c["obj"].mesh.bounds.mean(0), "ff", True)
     energy32 = state_evaluation.GraspEnergy(hand32, samples, c["heatmap"].point_refined, "ff", EnergyWeights(0.75, 0.2, 0.05),
-                                PalmEnergyParams(), self_collision=True)
+                                            PalmEnergyParams(), self_collision=True)
     tracker = state_evaluation.FunctionalTracker(space.with_hand(hand32), "ff", c["obj"], 3)
     tol = 0.0015
     evaluate = state_evaluation.state_evaluator(space.with_hand(hand32), energy32, tol, tracker)
