@@ -15,10 +15,12 @@ from stages import cluster, reach, sample
 from stages.object_model import load_object
 from stages.plan import PlanParams
 
+#: The button on the box's top face: the functional part, metres.
 BUTTON = {"box": {"center": [0.0, 0.0, 0.07], "half_extents": [0.008, 0.008, 0.003]}}
 
 
 def box_spec(mesh: Path) -> dict[str, Any]:
+    """The object spec of the box mesh at ``mesh``: the index presses the button down."""
     return {
         "name": "button_box",
         "mesh": {"source": "file", "path": str(mesh), "scale": 1.0},
@@ -32,6 +34,7 @@ def box_spec(mesh: Path) -> dict[str, Any]:
 
 
 def make_box_case(path: Path) -> dict[str, Any]:
+    """The 4.5 x 4.5 x 14 cm box written to ``path`` and its sample, reach and cluster results with the Shadow hand."""
     box = trimesh.creation.box([0.045, 0.045, 0.14])
     v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.006)
     trimesh.Trimesh(v, f).export(path)
@@ -43,7 +46,6 @@ def make_box_case(path: Path) -> dict[str, Any]:
     heatmap = cluster.run(cluster.ClusterParams(), reach_map, samples, obj)
     return {"path": path, "obj": obj, "hand": hand, "samples": samples, "finger": finger, "reach": reach_map,
             "heatmap": heatmap}
-
 
 
 #: The default planner, 5 attempts.
