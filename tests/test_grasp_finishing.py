@@ -42,8 +42,10 @@ def test_approach_to_contact_stops_when_the_palm_touches(box_case: dict[str, Any
     q = hand.clamp_joints(torch.zeros(2, hand.n_joints, dtype=f64))
     params = plan.PlanParams()
     obj = box_case["obj"]
+    center = 0.5 * (obj.mesh.bounds[0] + obj.mesh.bounds[1])
+    radius = float(np.linalg.norm(obj.mesh.vertices - center, axis=1).max())
     task = grasp_finishing.FinishTask(hand, energy, "ff", params, obj.functional_point, obj.function_direction,
-                                      np.zeros(3), 0.1, 0.6)
+                                      center, radius, obj.friction)
     out = grasp_finishing.approach_to_contact(task, q, torch.cat([T, away]))
     palm = hand.sphere_body == hand.palm_body
     gap0 = float((grid(hand.spheres(q[:1], T))[0] - hand.sphere_radius)[0][palm].min())
