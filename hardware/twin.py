@@ -48,7 +48,7 @@ from stages.object_model import ObjectModel
 from stages.params import get_float, get_int, reject_unknown
 from stages.sim_protocol import CHECK_INTERVAL, Rollout
 from stages.sim_scene import DecompositionSettings, SceneSpec, convex_decomposition
-from stages.simulate import check_actuation, functional_region, own_dofs
+from stages.simulate import check_actuation, functional_region
 
 #: m between the tool's lowest point and the table under it at the start.
 TABLE_GAP = 0.0005
@@ -186,7 +186,7 @@ class MujocoTwin:
     def _finger_geoms(self, hand: HandModel, finger: str) -> tuple[int, ...]:
         """Geoms of the links moved by the functional finger's own DOF (as the simulate stage counts the press)."""
         C = hand.coupling.detach().cpu().numpy()
-        own_joints = np.any(C[:, own_dofs(hand, finger)] != 0, axis=1)
+        own_joints = np.any(C[:, hand.own_dofs(finger)] != 0, axis=1)
         moves = hand.tree.moves.detach().cpu().numpy()
         links = [hand.tree.body_names[b] for b in range(1, len(hand.tree.body_names)) if moves[b, own_joints].any()]
         return tuple(sorted(self.scene.body_geoms(links)))

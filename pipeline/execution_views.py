@@ -1,6 +1,6 @@
 """What a user looks at of one execution on a robot (or its twin): a rerun recording of the execute stage's log.
 
-:func:`write_execution_recording` turns a :class:`stages.execute.ExecutionResult` into a rerun recording (.rrd)
+:func:`write_execution_recording` turns a :class:`stages.artifacts.ExecutionResult` into a rerun recording (.rrd)
 on the ``time`` timeline (seconds since the start of the execution, the planner's monotonic clock: the times the
 state samples were received). Open it with ``rerun <file>.rrd``.
 
@@ -33,7 +33,7 @@ import rerun.blueprint as rrb
 
 from pipeline.recording import _log_geoms, _rgba8
 from pipeline.rollout_views import hand_body_geoms, log_tool
-from stages.execute import ExecutionResult
+from stages.artifacts import ExecutionResult
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 

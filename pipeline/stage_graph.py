@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from stages import cluster, execute, plan, reach, sample, simulate
-from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults
+from stages.artifacts import ApproachSamples, ExecutionResult, Grasps, Heatmap, ReachMap, SimResults
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -168,7 +168,7 @@ def _validate_execute(cfg: Mapping[str, Any]) -> None:
         )
 
 
-def _execute(ctx: StageContext, inputs: Mapping[str, Any]) -> execute.ExecutionResult:
+def _execute(ctx: StageContext, inputs: Mapping[str, Any]) -> ExecutionResult:
     params = execute.ExecuteParams.from_config(ctx.cfg["execute"])
     params = dataclasses.replace(params, twin_overrides=twin_overrides(ctx.cfg))
     grasps = inputs["plan"]
@@ -234,7 +234,7 @@ STAGES: dict[str, StageSpec] = {
     ),
     "execute": StageSpec(
         name="execute",
-        artifact=execute.ExecutionResult,
+        artifact=ExecutionResult,
         reads=("execute", "hardware"),
         object_facets=("geometry", "finger", "physics"),
         reads_hand=True,

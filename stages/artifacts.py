@@ -8,8 +8,9 @@ stage's cache key, so a format change never reads stale results.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+import json
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -453,3 +454,119 @@ class Grasps:
             f"{head}NO functional grasp found in {self.attempts} attempt(s) ({'; '.join(why)}); "
             f"closest: {metrics}{timing}"
         )
+
+
+#: Outcomes of an execution: every phase reached its goal and the twin saw the lift and the press (or no twin
+#: judged them); every phase reached its goal but the lift or the press failed; a phase failed and the robot was
+#: stopped.
+EXECUTION_OUTCOMES: tuple[str, ...] = ("succeeded", "failed", "aborted")
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """Output of the execute stage: what was sent, what the robot did, and the outcome.
+
+    P phases (planned), S joint-state samples, C commands. Times are seconds from the start of the execution
+    (this process's monotonic clock).
+
+    Attributes:
+        outcome: one of :data:`EXECUTION_OUTCOMES`. reason: one line (empty when succeeded).
+        phases: phase names (P). phase_status: per phase "ok", "rejected", "timeout", "link_lost", "hold",
+            "error" or "skipped". phase_reason: one line each. phase_start, phase_seconds: (P,) s.
+        lifted, pressed: the twin's verdicts (None: no twin diagnostics to judge by).
+        lift_height: m the tool rose (twin; NaN otherwise). press_force: N, largest push along t during actuate.
+        state_time: (S,) s. state_q, state_qd: (S, n) rad, rad/s. state_phase: (S,) int phase index (-1 before).
+        wrist_time: (W,) s; wrist_pose: (W, 4, 4) palm poses, robot world frame.
+        command_time: (C,) s. command_seq: (C,) int. command_phase: (C,) int. command_accepted: (C,) bool.
+        command_topics, command_reasons: (C) strings.
+        grasp_index: the row executed. joint_names: (n). robot: the server's description (driver, hand, object).
+        hand_name, object_name, object_hash, finger: what was executed.
+        object_time: (O,) s; object_pose: (O, 4, 4) the tool's pose (``object_pose`` topic), robot world frame.
+        twin_time: (K,) s of the status samples with twin figures; twin_lift: (K,) m the tool's lift;
+            twin_press: (K,) N, the largest push on the functional part along t since the previous status sample;
+            twin_dropped: (K,) s of simulated time the twin has dropped so far, having fallen more than its
+            ``max_lag`` behind the wall clock (a loaded machine: the motion it simulates is then not the one
+            commanded, and its verdicts are less trustworthy).
+    """
+
+    STAGE: ClassVar[str] = "execute"
+    SCHEMA_VERSION: ClassVar[int] = 2
+
+    outcome: str
+    reason: str
+    phases: list[str]
+    phase_status: list[str]
+    phase_reason: list[str]
+    phase_start: np.ndarray
+    phase_seconds: np.ndarray
+    lifted: bool | None
+    pressed: bool | None
+    lift_height: float
+    press_force: float
+    state_time: np.ndarray
+    state_q: np.ndarray
+    state_qd: np.ndarray
+    state_phase: np.ndarray
+    wrist_time: np.ndarray
+    wrist_pose: np.ndarray
+    command_time: np.ndarray
+    command_seq: np.ndarray
+    command_phase: np.ndarray
+    command_accepted: np.ndarray
+    command_topics: list[str]
+    command_reasons: list[str]
+    grasp_index: int
+    joint_names: list[str]
+    robot: dict[str, Any]
+    hand_name: str
+    object_name: str
+    object_hash: str
+    finger: str
+    object_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    object_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    twin_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_lift: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_press: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    twin_dropped: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def summary(self) -> str:
+        """One line: outcome, the phases' results, lift and press, and the twin's dropped time if any."""
+        done = [f"{n} {s}" for n, s in zip(self.phases, self.phase_status, strict=True) if s != "skipped"]
+        verdict = ""
+        if self.lifted is not None:
+            verdict = (
+                f"; lifted {'yes' if self.lifted else 'no'} ({100 * self.lift_height:.1f} cm), pressed "
+                f"{'yes' if self.pressed else 'no'} ({self.press_force:.2f} N)"
+            )
+        dropped = self.dropped_during_phases()
+        if dropped > 0:
+            verdict += f"; the twin fell behind the wall clock and dropped {dropped:.2f} s of simulated time"
+        why = f" ({self.reason})" if self.reason else ""
+        return f"{self.outcome}{why}: grasp {self.grasp_index}, " + ", ".join(done) + verdict
+
+    def dropped_during_phases(self) -> float:
+        """Seconds of simulated time the twin dropped from the first phase's start on (0 without a twin): what
+        it drops while starting up, before any command, changes no motion."""
+        if len(self.twin_dropped) == 0 or not np.isfinite(self.phase_start[0]):
+            return 0.0
+        before = self.twin_dropped[self.twin_time <= self.phase_start[0]]
+        return float(self.twin_dropped[-1] - (before[-1] if len(before) else 0.0))
+
+    def log_lines(self) -> list[str]:
+        """The command and state log as JSON lines (commands, then joint states; times s from the start)."""
+        out = []
+        for i in range(len(self.command_seq)):
+            out.append(json.dumps({
+                "t": round(float(self.command_time[i]), 6), "kind": "command", "topic": self.command_topics[i],
+                "seq": int(self.command_seq[i]), "phase": self.phases[int(self.command_phase[i])],
+                "accepted": bool(self.command_accepted[i]), "reason": self.command_reasons[i],
+            }))
+        for i in range(len(self.state_time)):
+            k = int(self.state_phase[i])
+            out.append(json.dumps({
+                "t": round(float(self.state_time[i]), 6), "kind": "joint_states",
+                "phase": self.phases[k] if k >= 0 else "", "q": np.round(self.state_q[i], 6).tolist(),
+                "qd": np.round(self.state_qd[i], 6).tolist(),
+            }))
+        return out
+

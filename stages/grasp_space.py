@@ -82,17 +82,6 @@ def eigen_ranges(hand: HandModel) -> tuple[torch.Tensor, torch.Tensor]:
     return lo, hi
 
 
-def own_dofs(hand: HandModel, finger: str) -> list[int]:
-    """Indices of the DOF that drive joints of ``finger`` only (shared DOF such as the Barrett spread excluded)."""
-    chain = set(hand.finger_joints[finger])
-    out = []
-    for d in range(hand.n_dof):
-        driven = set(torch.nonzero(hand.coupling[:, d]).flatten().tolist())
-        if driven and driven <= chain:
-            out.append(d)
-    return out
-
-
 @dataclass(frozen=True)
 class GraspSpace:
     """The planner's variables and their map to hand states.
@@ -124,7 +113,7 @@ class GraspSpace:
             hi.append(float(e_hi[k]))
             jump.append(POSTURE_JUMP_FRACTION * float(e_hi[k] - e_lo[k]))
             circ.append(False)
-        dofs = own_dofs(hand, finger) if free_finger else []
+        dofs = hand.own_dofs(finger) if free_finger else []
         for d in dofs:
             names.append(f"dof:{hand.dof_names[d]}")
             lo.append(float(hand.a_lower[d]))

@@ -326,6 +326,16 @@ class HandModel:
             finger_of_body[self.tree.moves[:, self.finger_joints[name]].any(dim=1)] = f
         return finger_of_body
 
+    def own_dofs(self, finger: str) -> list[int]:
+        """Indices of the DOF that drive joints of ``finger`` only (shared DOF such as the Barrett spread excluded)."""
+        chain = set(self.finger_joints[finger])
+        out = []
+        for d in range(self.n_dof):
+            driven = set(torch.nonzero(self.coupling[:, d]).flatten().tolist())
+            if driven and driven <= chain:
+                out.append(d)
+        return out
+
     def sphere_fingers(self) -> torch.Tensor:
         """Finger index (n_spheres,) of each collision sphere: the finger whose joints move its body (-1: palm)."""
         return self.body_fingers()[self.sphere_body]

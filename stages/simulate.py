@@ -263,13 +263,6 @@ def closing_signs(hand: HandModel, q: np.ndarray, eps: float = 1e-4) -> np.ndarr
     return np.where(ratio >= CLOSING_RATIO, 1.0, np.where(ratio <= -CLOSING_RATIO, -1.0, 0.0))
 
 
-def own_dofs(hand: HandModel, finger: str) -> list[int]:
-    """DOF that drive only the finger's chain joints (shared ones such as the Barrett spread excluded)."""
-    C = hand.coupling.detach().cpu().numpy()
-    chain = set(hand.finger_joints[finger])
-    return [d for d in range(hand.n_dof) if np.any(C[:, d]) and set(np.nonzero(C[:, d])[0]) <= chain]
-
-
 def check_actuation(scene: SimScene, hand: HandModel) -> None:
     """Every actuated DOF has an actuator; every joint a DOF drives is actuated or tied by an equality.
 
@@ -343,7 +336,7 @@ def prepare_grasp(
 
     Closing DOF (:func:`closing_signs`) start ``open_margin`` open; holding DOF that touch the object
     (:func:`touching_dofs`) close ``squeeze`` beyond the plan; the functional finger's own DOF
-    (:func:`own_dofs`) close to the plan. The press counts contacts of the links those own DOF move
+    (:meth:`HandModel.own_dofs`) close to the plan. The press counts contacts of the links those own DOF move
     (pad and the phalanges proximal to it: the planner's functional energy counts the same links).
 
     Args:
@@ -359,7 +352,7 @@ def prepare_grasp(
     a = hand.dofs_from_joints(t(q)).detach().cpu().numpy()
     sign = closing_signs(hand, q)
     hold = np.ones(hand.n_dof, dtype=bool)
-    own = own_dofs(hand, finger)
+    own = hand.own_dofs(finger)
     hold[own] = False
     touch = touching_dofs(rollout, hand, T_object_palm, q, params.squeeze_distance)
     a_close = a + np.where(hold & touch, params.squeeze * sign, 0.0)

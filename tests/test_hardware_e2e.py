@@ -1,5 +1,6 @@
 """Grasps executed end to end on the MuJoCo twin: the execute stage starts a twin server process,
-connects over Zenoh on loopback, and runs every phase (stages/execute.py, hardware/).
+connects over Zenoh on loopback, and runs every phase (stages/execution_plan.py, stages/execute.py,
+hardware/).
 
 Most grasps here are frozen, so that these tests do not depend on the planner; the last test runs the planner's
 own grasps (the spray and the drill with the Barrett, the drill with the Shadow Hand Lite) through plan, simulate
@@ -33,8 +34,8 @@ from conftest import run as run_pipeline_in_process
 
 from hardware.robot import compose_robot
 from pipeline.config import compose
-from stages import execute
-from stages.artifacts import SimResults
+from stages import execute, execution_plan
+from stages.artifacts import ExecutionResult, SimResults
 from stages.autograsp import close_fingers
 from stages.hand_model import HandModel
 from stages.object_geometry import SDFGrid
@@ -132,7 +133,7 @@ def cylinder_grasp(
 def run_on_twin(
     hand_cfg: dict[str, Any], obj_cfg: dict[str, Any], T: np.ndarray, q: np.ndarray, cache: Path,
     sim: SimResults | None = None, twin: tuple[str, ...] = (), **params: Any
-) -> execute.ExecutionResult:
+) -> ExecutionResult:
     """Execute the grasp ``T`` (4, 4), ``q`` (n,), or the rows ``T`` (G, 4, 4), ``q`` (G, n) with the simulate
     stage's results ``sim`` of them, on a twin the execute stage starts (``twin``: more of its overrides);
     prints the phases."""
@@ -155,12 +156,12 @@ def run_on_twin(
     return result
 
 
-def check_execution(result: execute.ExecutionResult) -> None:
+def check_execution(result: ExecutionResult) -> None:
     """Every phase reached its goal and the log is complete and consistent."""
-    assert result.phase_status == ["ok"] * len(execute.PHASES), result.summary()
+    assert result.phase_status == ["ok"] * len(execution_plan.PHASES), result.summary()
     assert result.command_accepted.all() and len(result.command_seq) == 8  # hand 5, wrist 3
     assert len(result.state_time) > 100 and np.all(np.diff(result.state_time) >= 0)
-    assert set(np.unique(result.state_phase)) >= set(range(len(execute.PHASES)))
+    assert set(np.unique(result.state_phase)) >= set(range(len(execution_plan.PHASES)))
     assert len(result.log_lines()) == len(result.command_seq) + len(result.state_time)
 
 
@@ -171,7 +172,7 @@ def cache(request: pytest.FixtureRequest) -> Path:
 
 
 @pytest.fixture(scope="module")
-def cylinder_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[execute.ExecutionResult, HandModel,
+def cylinder_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[ExecutionResult, HandModel,
                                                                                 ObjectModel]:
     """A Shadow Hand Lite power grasp of a 5 cm cylinder executed on the twin (the index finger's patch is the
     functional part): the result, the hand and the tool."""
@@ -183,7 +184,7 @@ def cylinder_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple
 
 
 def test_cylinder_power_grasp_is_lifted_and_pressed(
-    cylinder_run: tuple[execute.ExecutionResult, HandModel, ObjectModel],
+    cylinder_run: tuple[ExecutionResult, HandModel, ObjectModel],
 ) -> None:
     """Every phase reaches its goal, the twin sees the tool lifted and the patch pressed."""
     result = cylinder_run[0]
@@ -192,14 +193,14 @@ def test_cylinder_power_grasp_is_lifted_and_pressed(
     assert result.lifted and result.lift_height > 0.05
     assert result.pressed and result.press_force >= 1.0
     # The logged tool poses: at rest on the fixture before the lift, 10 cm higher (the lift) by its end.
-    i_lift = execute.PHASES.index("lift")
+    i_lift = execution_plan.PHASES.index("lift")
     t_lift = result.phase_start[i_lift]
     before = result.object_pose[result.object_time < t_lift]
     after = result.object_pose[result.object_time > t_lift + result.phase_seconds[i_lift]]
     assert len(before) > 10 and np.abs(before[:, :3, 3] - before[0, :3, 3]).max() < 0.002
     assert after[0, 2, 3] - before[0, 2, 3] == pytest.approx(0.1, abs=0.02)
     # The press verdict is the largest of the twin's press figures logged during actuate.
-    i_act = execute.PHASES.index("actuate")
+    i_act = execution_plan.PHASES.index("actuate")
     t0, t1 = result.phase_start[i_act], result.phase_start[i_act + 1]
     during = (result.twin_time >= t0) & (result.twin_time < t1)
     assert during.sum() >= 2 and result.twin_press[during].max() == pytest.approx(result.press_force, abs=1e-9)
@@ -239,7 +240,7 @@ def read_rrd(path: Path) -> dict[str, Any]:
 
 
 def test_execution_recording_holds_joints_phases_wrist_and_posed_hand(
-    cylinder_run: tuple[execute.ExecutionResult, HandModel, ObjectModel], tmp_path: Path,
+    cylinder_run: tuple[ExecutionResult, HandModel, ObjectModel], tmp_path: Path,
 ) -> None:
     """The .rrd of the cylinder execution read back: every joint's series, the phases with their status, the palm's
     path and poses, and the hand bodies posed where the hand model's own kinematics puts them."""
@@ -267,7 +268,7 @@ def test_execution_recording_holds_joints_phases_wrist_and_posed_hand(
     # Phases: one line each at its start, with its status.
     phases = tables["/phase"]
     texts = phases.column("TextLog:text").to_pylist()
-    assert [t[0].split(":")[0] for t in texts] == list(execute.PHASES)
+    assert [t[0].split(":")[0] for t in texts] == list(execution_plan.PHASES)
     assert all(": ok in " in t[0] for t in texts)
     assert np.allclose(np.sort(seconds(phases)), result.phase_start, atol=1e-9)
     assert tables["/commands"].num_rows == len(result.command_seq)

@@ -413,7 +413,8 @@ class TcpProxy:
 
 
 def test_link_cut_and_restored_the_planner_reports_and_never_resumes_the_stale_plan(robot: Robot) -> None:
-    from stages.execute import ExecuteParams, ExecutionPlan, Phase, Recorder, execute
+    from stages.execute import ExecuteParams, Recorder, execute
+    from stages.execution_plan import ExecutionPlan, Phase
 
     port = free_port()
     proxy = TcpProxy(int(robot.link.endpoint.rsplit(":", 1)[1]), port)

@@ -1,5 +1,5 @@
 """The execute stage's planning and the robot server's command line, without a robot (stages/execute.py,
-hardware/robot.py). Phase targets are checked against the hand's forward kinematics (an independent
+stages/execution_plan.py, hardware/robot.py). Phase targets are checked against the hand's forward kinematics (an independent
 computation of where the pad and palm go), not against the planner's own formulas."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from hardware import robot
 from pipeline.config import compose
-from stages import execute
+from stages import execute, execution_plan
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 
@@ -60,9 +60,9 @@ def test_phases_against_forward_kinematics() -> None:
     t_world = (pad(q + dq) - pad(q)) / np.linalg.norm(pad(q + dq) - pad(q))
     tdir = T_world_object[:3, :3].T @ t_world
     params = execute.ExecuteParams()
-    plan = execute.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q, params)
+    plan = execution_plan.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q, params)
     ph = {p.name: p for p in plan.phases}
-    assert [p.name for p in plan.phases] == list(execute.PHASES)
+    assert [p.name for p in plan.phases] == list(execution_plan.PHASES)
     assert np.allclose(ph["approach"].T_world_palm, T_grasp)
     approach = T_grasp[:3, :3] @ hand.palm_approach.numpy()
     assert np.allclose(ph["pregrasp"].T_world_palm[:3, 3], T_grasp[:3, 3] - 0.05 * approach)
@@ -81,9 +81,9 @@ def test_phases_against_forward_kinematics() -> None:
     assert d @ t_world / np.linalg.norm(d) > 0.95
     # Of which press_travel reaches the part (the plan without a press force), and the rest makes the hand's own
     # MuJoCo servos push the pad along t with PRESS_FORCE_MARGIN x press_force once it is blocked there.
-    free_plan = execute.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q,
+    free_plan = execution_plan.plan_execution(hand, T_object_palm, q, "ff", tdir, T_world_object, np.eye(4), q,
                                        dataclasses.replace(params, press_force=0.0))
-    q_reach = free_plan.phases[execute.PHASES.index("actuate")].q
+    q_reach = free_plan.phases[execution_plan.PHASES.index("actuate")].q
     d_reach = pad(q_reach) - pad(ph["close"].q)
     assert d_reach @ t_world / np.linalg.norm(d_reach) > 0.95
     assert np.linalg.norm(d_reach) == pytest.approx(0.02, rel=0.25)
@@ -99,12 +99,12 @@ def test_phases_against_forward_kinematics() -> None:
     mujoco.mj_fwdActuation(model, data)
     dof = [model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in hand.joint_names]
     C = hand.coupling.numpy()
-    own = execute.own_dofs(hand, "ff")
+    own = hand.own_dofs("ff")
     Q = C[:, own].T @ data.qfrc_actuator[dof]  # generalised forces on the finger's own DOF, at the blocked pose
     chain = hand.finger_joints["ff"]
     J = hand.finger_jacobian(t(q_reach), "ff", t(T_grasp)).numpy() @ C[chain][:, own]
     F = np.linalg.lstsq(J.T, Q, rcond=None)[0]  # the pad force the servos' torques balance (Q = J^T F)
-    assert F @ t_world == pytest.approx(execute.PRESS_FORCE_MARGIN * params.press_force, rel=0.1)
+    assert F @ t_world == pytest.approx(execution_plan.PRESS_FORCE_MARGIN * params.press_force, rel=0.1)
     # Close: the holding fingers close (their contacts move along the outward normals), the functional one stays.
     assert np.allclose(ph["close"].q[sorted(ff_joints)], q[sorted(ff_joints)])
     c0 = hand.contacts(t(ph["preshape"].q), t(T_grasp))
@@ -145,13 +145,13 @@ def test_the_open_hand_spreads_holding_fingers_apart_where_straight_ones_would_c
     q = np.array([-0.349, 0.82086, 0.12781, 0.12781, 0.04278, 0.7608, 0.69967, 0.69967, 0.14261, 0.97204, 0.75717,
                   0.75717, -1.047, 0.0, 0.698, 1.571])
     assert mujoco_finger_overlap(hand, q) == 0.0
-    q_open, q_pre = execute.preshape_joints(hand, q, "ff", 1.0)
+    q_open, q_pre = execution_plan.preshape_joints(hand, q, "ff", 1.0)
     with monkeypatch.context() as m:
-        m.setattr(execute, "SPREAD_BLENDS", (0.0,))
-        q_open_as_planned, _ = execute.preshape_joints(hand, q, "ff", 1.0)
+        m.setattr(execution_plan, "SPREAD_BLENDS", (0.0,))
+        q_open_as_planned, _ = execution_plan.preshape_joints(hand, q, "ff", 1.0)
     assert mujoco_finger_overlap(hand, q_open_as_planned) > 0.001
     assert mujoco_finger_overlap(hand, q_open) == 0.0 and mujoco_finger_overlap(hand, q_pre) == 0.0
-    assert execute.finger_clearance(hand, q_open) >= execute.FINGER_CLEARANCE
+    assert execution_plan.finger_clearance(hand, q_open) >= execution_plan.FINGER_CLEARANCE
     spreads = [hand.joint_names.index(j) for j in ("MFJ4", "RFJ4")]
     assert (np.abs(q_open[spreads]) < np.abs(q[spreads])).all()
     ff = hand.finger_joints["ff"]
@@ -159,5 +159,5 @@ def test_the_open_hand_spreads_holding_fingers_apart_where_straight_ones_would_c
     flexion = [hand.joint_names.index(j) for j in ("MFJ3", "RFJ3", "FFJ3")]
     np.testing.assert_allclose(q_open[flexion], np.maximum(q[flexion] - 1.0, -0.262), atol=1e-9)
     # The clearance is MuJoCo's: where two fingers cross, minus the depth its contacts report.
-    assert execute.finger_clearance(hand, q_open_as_planned) == pytest.approx(
+    assert execution_plan.finger_clearance(hand, q_open_as_planned) == pytest.approx(
         -mujoco_finger_overlap(hand, q_open_as_planned), abs=1e-6)

@@ -26,7 +26,8 @@ from pipeline.config import compose
 from pipeline.runner import EXECUTION_LOG, requested_stages
 from pipeline.stage_graph import STAGES
 from pipeline.store import ArtifactStore
-from stages import execute
+from stages import execute, execution_plan
+from stages.artifacts import ExecutionResult
 from stages.errors import ConfigError
 from stages.hand_model import HandModel
 from stages.object_model import load_object
@@ -74,7 +75,7 @@ def test_execute_runs_every_time_and_each_run_is_a_record(runs: tuple[Path, list
     store = ArtifactStore(store_path)
     assert sorted(store.keys("execute")) == sorted(keys)
     for result, key in zip(results, keys, strict=True):
-        assert_artifacts_equal(store.read(execute.ExecutionResult, key), result.artifacts["execute"])
+        assert_artifacts_equal(store.read(ExecutionResult, key), result.artifacts["execute"])
         assert store.provenance("execute", key)["inputs"]["simulate"] == result.outcomes[-2].key
 
 
@@ -89,7 +90,7 @@ def test_execute_runs_the_grasp_that_passed_simulation(runs: tuple[Path, list, l
     hand, obj = HandModel.load(cfg["hand"]["metadata"]), load_object(cfg["object"])
 
     def clears(g: int) -> bool:
-        way = execute.approach_margin(hand, obj, grasps.T_object_palm[g], grasps.joints[g], "th", execute.ExecuteParams())
+        way = execution_plan.approach_margin(hand, obj, grasps.T_object_palm[g], grasps.joints[g], "th", execute.ExecuteParams())
         return way.direction is not None
 
     tiers = [np.flatnonzero(t) for t in (sim.passed, sim.lift_ok & sim.press_ok, ~sim.rejected) if t.any()]
@@ -104,7 +105,7 @@ def test_execute_runs_the_grasp_that_passed_simulation(runs: tuple[Path, list, l
     bad = next((i for i, s in enumerate(status) if s != "ok"), None)
     if bad is None:
         assert done.outcome in ("succeeded", "failed")
-        assert set(np.unique(done.state_phase)) >= set(range(len(execute.PHASES)))
+        assert set(np.unique(done.state_phase)) >= set(range(len(execution_plan.PHASES)))
     else:
         assert done.outcome == "aborted" and done.reason.startswith(f"phase {done.phases[bad]}:"), done.summary()
         assert status[bad + 1:] == ["skipped"] * (len(status) - bad - 1)

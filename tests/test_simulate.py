@@ -38,7 +38,6 @@ from stages.simulate import (
     SimulateParams,
     check_actuation,
     closing_signs,
-    own_dofs,
     run,
     table_ii_csv,
     table_ii_markdown,
@@ -446,12 +445,12 @@ def test_a_non_convex_object_is_decomposed_and_cached(tmp_path: Path) -> None:
 def test_closing_directions_follow_the_hands_flexion_axes(barrett: HandModel, power_grasp: ReferenceGrasp) -> None:
     signs = dict(zip(barrett.dof_names, closing_signs(barrett, power_grasp.q), strict=True))
     assert signs == {"spread": 0.0, "f1": 1.0, "f2": 1.0, "f3": 1.0}
-    assert [barrett.dof_names[d] for d in own_dofs(barrett, "f1")] == ["f1"]  # the spread is shared with f2
+    assert [barrett.dof_names[d] for d in barrett.own_dofs("f1")] == ["f1"]  # the spread is shared with f2
     shadow = HandModel.load(HANDS / "shadow_lite" / "grasp.yaml")
     s = dict(zip(shadow.dof_names, closing_signs(shadow, np.full(shadow.n_joints, 0.2)), strict=True))
     for f in ("FF", "MF", "RF"):
         assert (s[f"{f}J4"], s[f"{f}J3"], s[f"{f}J0"]) == (0.0, 1.0, 1.0)
-    assert [shadow.dof_names[d] for d in own_dofs(shadow, "ff")] == ["FFJ4", "FFJ3", "FFJ0"]
+    assert [shadow.dof_names[d] for d in shadow.own_dofs("ff")] == ["FFJ4", "FFJ3", "FFJ0"]
 
 
 def test_only_fingers_touching_the_object_are_squeezed(

@@ -1,4 +1,4 @@
-"""The execute stage's approach check: which straight approach onto a grasp clears the tool (stages/execute.py).
+"""The execute stage's approach check: which straight approach onto a grasp clears the tool (stages/execution_plan.py).
 
 References: closed-form angles for the approach directions; the exact mesh distance (libigl, independent of the
 hand's SDF grid) of a box whose position relative to the palm is known.
@@ -14,7 +14,7 @@ import torch
 import trimesh
 
 from pipeline.config import compose
-from stages import execute
+from stages import execute, execution_plan
 from stages.hand_model import HandModel
 from stages.object_geometry import signed_distance
 from stages.object_model import ObjectModel, load_object
@@ -66,13 +66,13 @@ def test_approach_directions_are_the_palm_axis_then_tilted_from_it(barrett: Hand
     R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     T = np.eye(4)
     T[:3, :3] = R * np.sign(np.linalg.det(R))
-    d = execute.approach_directions(barrett, T)
+    d = execution_plan.approach_directions(barrett, T)
     a = T[:3, :3] @ barrett.palm_approach.numpy()
-    assert d.shape == (1 + len(execute.APPROACH_TILTS_DEG) * execute.APPROACH_AZIMUTHS, 3)
+    assert d.shape == (1 + len(execution_plan.APPROACH_TILTS_DEG) * execution_plan.APPROACH_AZIMUTHS, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(d[0], a, atol=1e-12)
-    tilts = np.degrees(np.arccos(np.clip(d[1:] @ a, -1.0, 1.0))).reshape(len(execute.APPROACH_TILTS_DEG), -1)
-    np.testing.assert_allclose(tilts, np.repeat(np.array(execute.APPROACH_TILTS_DEG)[:, None], tilts.shape[1], 1),
+    tilts = np.degrees(np.arccos(np.clip(d[1:] @ a, -1.0, 1.0))).reshape(len(execution_plan.APPROACH_TILTS_DEG), -1)
+    np.testing.assert_allclose(tilts, np.repeat(np.array(execution_plan.APPROACH_TILTS_DEG)[:, None], tilts.shape[1], 1),
                                atol=1e-9)
 
 
@@ -82,13 +82,13 @@ def test_approach_penetration_against_the_exact_distance(barrett: HandModel, tmp
     # At the grasp itself (no offset, no opening) the check is the exact distance of the spheres at that pose.
     centers = barrett.spheres(torch.as_tensor(q), torch.as_tensor(T)).numpy()
     at_grasp = float((barrett.sphere_radius.numpy() - signed_distance(obj.mesh, centers)).max())
-    assert execute.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.0) == pytest.approx(at_grasp, abs=1e-9)
+    assert execution_plan.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.0) == pytest.approx(at_grasp, abs=1e-9)
     # Coming down onto the block along the palm's axis moves the hand away from it on the way: no deeper than at
     # the grasp. Coming up through the block (the opposite direction, pre-grasp 5 cm below the grasp) starts the
     # palm 4 cm under the top face: it goes in by about 4 cm minus the gap.
-    down = execute.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.05)
+    down = execution_plan.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.05)
     assert down == pytest.approx(at_grasp, abs=1e-9)
-    up = execute.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.05, direction=np.array([0.0, 0.0, 1.0]))
+    up = execution_plan.approach_penetration(barrett, obj, T, q, finger, 0.0, 0.05, direction=np.array([0.0, 0.0, 1.0]))
     assert up > 0.04 - GAP - 0.005
 
 
@@ -97,12 +97,12 @@ def test_approach_margin_takes_the_least_tilted_clear_direction(barrett: HandMod
     # 25 cm above the block the whole open hand (fingers 18 cm long at most) is clear: the palm's own axis and
     # the widest margin are taken.
     obj, T, q = box_below_palm(barrett, tmp_path, gap=0.25)
-    assert execute.approach_penetration(barrett, obj, T, q, "f1", params.open_margin, params.pre_grasp_offset) < 0
-    way = execute.approach_margin(barrett, obj, T, q, "f1", params)
+    assert execution_plan.approach_penetration(barrett, obj, T, q, "f1", params.open_margin, params.pre_grasp_offset) < 0
+    way = execution_plan.approach_margin(barrett, obj, T, q, "f1", params)
     assert way.direction is not None and way.margin == params.open_margin and way.depth < 0
-    np.testing.assert_allclose(way.direction, execute.approach_directions(barrett, T)[0], atol=1e-12)
+    np.testing.assert_allclose(way.direction, execution_plan.approach_directions(barrett, T)[0], atol=1e-12)
     # A grasp with the palm inside the block clears along no direction: the stage says so (direction None), at the
     # configured margin.
     obj, T_in, q = box_below_palm(barrett, tmp_path, gap=-0.02)
-    stuck = execute.approach_margin(barrett, obj, T_in, q, "f1", params)
+    stuck = execution_plan.approach_margin(barrett, obj, T_in, q, "f1", params)
     assert stuck.direction is None and stuck.margin == params.open_margin and stuck.depth > 0.01
