@@ -31,7 +31,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipeline.recording import _log_geoms, _rgba8
+from pipeline.recording import log_geoms, rgba8
 from pipeline.rollout_views import hand_body_geoms, log_tool
 from stages.artifacts import ExecutionResult
 from stages.hand_model import HandModel
@@ -213,7 +213,7 @@ def _log_execution(rec: rr.RecordingStream, result: ExecutionResult, hand: HandM
     t_wrist = np.asarray(result.wrist_time, dtype=np.float64)
     if len(t_wrist):
         W = np.asarray(result.wrist_pose, dtype=np.float64)
-        rec.log("world/wrist/path", rr.LineStrips3D([W[:, :3, 3]], colors=_rgba8(np.array(WRIST_RGBA[:3]))),
+        rec.log("world/wrist/path", rr.LineStrips3D([W[:, :3, 3]], colors=rgba8(np.array(WRIST_RGBA[:3]))),
                 static=True)
         rec.log("world/wrist/palm", rr.TransformAxes3D(axis_length=0.15 * diag), static=True)
         rec.send_columns(
@@ -232,7 +232,7 @@ def _log_execution(rec: rr.RecordingStream, result: ExecutionResult, hand: HandM
         for j, b in enumerate(bodies):
             name = mujoco.mj_id2name(hand.mj_model, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"
             entity = f"world/hand/{rr.escape_entity_path_part(name)}"
-            _log_geoms(rec, entity, geoms[b])
+            log_geoms(rec, entity, geoms[b])
             rec.send_columns(
                 entity, indexes=[times],
                 columns=rr.Transform3D.columns(translation=pos[:, j], quaternion=_xyzw(quat[:, j])),

@@ -9,7 +9,7 @@ The scene is built programmatically with :class:`mujoco.MjSpec`. MuJoCo has no
 per-vertex colours, so the object's faces are split into colour bins, one mesh geom
 (with its own rgba) per bin. The hand is drawn by posing its model with
 ``mj_kinematics`` and copying each geom, at its object-frame pose, into the scene
-(:func:`posed_hand_geoms`, shared with :mod:`pipeline.recording`).
+(:func:`pipeline.posed_hand.posed_hand_geoms`).
 
 Frames: everything is drawn in the object frame (metres). ``ReachMap.T_object_palm[i]``
 is the pose of the hand's palm body (the MJCF root body) in the object frame.
@@ -39,6 +39,7 @@ from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
 from pipeline.contact_report import GraspContact, grasp_joint_values  # noqa: E402
 from pipeline.heatmap_surface import HeatmapSurface, heatmap_surface, mesh_surface  # noqa: E402
+from pipeline.posed_hand import PosedGeom, hand_joint_values, posed_hand_geoms  # noqa: E402
 from stages.artifacts import ApproachSamples, Grasps, Heatmap, ReachMap, SimResults, format_epsilon  # noqa: E402
 from stages.hand_model import HandModel  # noqa: E402
 from stages.object_model import ObjectModel  # noqa: E402
@@ -148,126 +149,6 @@ def heatmap_face_groups(
                 r, g, bl = color_scale(np.array([b / max(n - 1, 1)]), low, high)[0]
                 groups.append(FaceGroup(ids, (float(r), float(g), float(bl), 1.0), is_red))
     return groups
-
-
-# ----------------------------------------------------------------------------------------------
-# The hand, posed
-
-
-@dataclass(frozen=True)
-class PosedGeom:
-    """A hand geom at its pose in the object frame.
-
-    Attributes:
-        name: the geom's name (or ``geom<id>``).
-        type: a :class:`mujoco.mjtGeom` value (sphere, capsule, box, cylinder, ellipsoid, mesh).
-        size: MuJoCo's geom size (3,), metres (radius, half-length, half-extents...).
-        T: (4, 4) pose of the geom frame in the object frame (capsules and cylinders along its z).
-        rgba: the model's colour.
-        vertices, faces: the mesh in the geom frame (mesh geoms only), metres.
-        body: the MuJoCo body id of the geom in the hand's model (-1: unknown).
-    """
-
-    name: str
-    type: int
-    size: np.ndarray
-    T: np.ndarray
-    rgba: np.ndarray
-    vertices: np.ndarray | None = None
-    faces: np.ndarray | None = None
-    body: int = -1
-
-    def bounding_radius(self) -> float:
-        """Radius (m) of a sphere about the geom origin that holds the geom."""
-        s = self.size
-        if self.type == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            return float(s[0] + s[1])
-        if self.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            return float(math.hypot(s[0], s[1]))
-        if self.type in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
-            return float(np.linalg.norm(s))
-        if self.type == mujoco.mjtGeom.mjGEOM_MESH and self.vertices is not None:
-            return float(np.linalg.norm(self.vertices, axis=1).max())
-        return float(s[0])
-
-
-def hand_joint_values(hand: HandModel, reach: ReachMap, index: int) -> np.ndarray:
-    """Hand joint values (n_joints,), radians, of approach point ``index`` of ``reach``.
-
-    The functional finger's chain joints (``reach.joint_names``) take ``reach.finger_joints[index]``;
-    every other joint stays at 0 clamped into its range.
-    """
-    lo = hand.q_lower.detach().cpu().numpy()
-    hi = hand.q_upper.detach().cpu().numpy()
-    q = np.clip(np.zeros(hand.n_joints), lo, hi)
-    for name, value in zip(reach.joint_names, np.asarray(reach.finger_joints[index]), strict=True):
-        q[hand.joint_names.index(name)] = float(value)
-    return q
-
-
-def posed_hand_geoms(
-    hand: HandModel, q: np.ndarray, T_object_palm: np.ndarray, collision_only: bool = True
-) -> list[PosedGeom]:
-    """The hand's geoms posed at joint values ``q`` with the palm body at ``T_object_palm``.
-
-    Args:
-        hand: the hand.
-        q: (n_joints,) joint values in :attr:`HandModel.joint_names` order, radians.
-        T_object_palm: (4, 4) palm body pose in the object frame, metres.
-        collision_only: keep only geoms that collide (contype or conaffinity non-zero).
-
-    Returns:
-        Sphere, capsule, box, cylinder, ellipsoid and mesh geoms (planes and others are left out).
-    """
-    model = hand.mj_model
-    data = mujoco.MjData(model)
-    for j, name in enumerate(hand.joint_names):
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        data.qpos[model.jnt_qposadr[jid]] = float(q[j])
-    mujoco.mj_kinematics(model, data)
-    palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, hand.meta.palm.body)
-    T_model_palm = np.eye(4)
-    T_model_palm[:3, :3] = data.xmat[palm].reshape(3, 3)
-    T_model_palm[:3, 3] = data.xpos[palm]
-    T_object_model = np.asarray(T_object_palm, dtype=np.float64) @ np.linalg.inv(T_model_palm)
-    kinds = {
-        mujoco.mjtGeom.mjGEOM_SPHERE,
-        mujoco.mjtGeom.mjGEOM_CAPSULE,
-        mujoco.mjtGeom.mjGEOM_BOX,
-        mujoco.mjtGeom.mjGEOM_CYLINDER,
-        mujoco.mjtGeom.mjGEOM_ELLIPSOID,
-        mujoco.mjtGeom.mjGEOM_MESH,
-    }
-    out: list[PosedGeom] = []
-    for g in range(model.ngeom):
-        gtype = int(model.geom_type[g])
-        if gtype not in kinds:
-            continue
-        if collision_only and not (model.geom_contype[g] or model.geom_conaffinity[g]):
-            continue
-        T = np.eye(4)
-        T[:3, :3] = data.geom_xmat[g].reshape(3, 3)
-        T[:3, 3] = data.geom_xpos[g]
-        vertices = faces = None
-        if gtype == mujoco.mjtGeom.mjGEOM_MESH:
-            m = int(model.geom_dataid[g])
-            va, vn = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
-            fa, fn = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
-            vertices = np.array(model.mesh_vert[va : va + vn], dtype=np.float64)
-            faces = np.array(model.mesh_face[fa : fa + fn], dtype=np.int64)
-        out.append(
-            PosedGeom(
-                name=mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}",
-                type=gtype,
-                size=np.array(model.geom_size[g], dtype=np.float64),
-                T=T_object_model @ T,
-                rgba=np.array(model.geom_rgba[g], dtype=np.float64),
-                vertices=vertices,
-                faces=faces,
-                body=int(model.geom_bodyid[g]),
-            )
-        )
-    return out
 
 
 def best_point(heatmap: Heatmap, reach: ReachMap | None = None) -> int | None:
@@ -501,7 +382,7 @@ def _scene(
     return spec.compile()
 
 
-def _ensure_egl() -> None:
+def ensure_egl() -> None:
     """Use MuJoCo's EGL context even when mujoco was imported before this module.
 
     ``import mujoco`` picks its GL backend from MUJOCO_GL once; when another module imported
@@ -534,7 +415,7 @@ def _render_views(
 ) -> list[np.ndarray]:
     """RGB images (height, width, 3) uint8 of the model's cameras 0..n_views-1; with ``segmentation``
     MuJoCo's segmentation images instead, (height, width, 2) int32: object id and type per pixel (-1: none)."""
-    _ensure_egl()
+    ensure_egl()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     images = []
@@ -572,7 +453,8 @@ def _overlay_contacts(
 # Text
 
 
-def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+def load_font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """Pillow's default font at ``size`` pixels (the figures' and the rollout frames' text)."""
     try:
         return ImageFont.load_default(size=size)
     except (TypeError, OSError):  # Pillow without FreeType: the fixed bitmap font
@@ -584,13 +466,13 @@ def _draw_legend(
 ) -> None:
     """Title line and colour legend in the top band (``width`` x ``band`` pixels), only what the figure shows."""
     size = max(10, band // 3)
-    small = _font(max(9, int(size * 0.85)))
+    small = load_font(max(9, int(size * 0.85)))
     pad = max(4, size // 2)
     title_size = size
-    font = _font(title_size)
+    font = load_font(title_size)
     while title_size > 8 and draw.textlength(title, font=font) > width - 2 * pad:  # narrow figures
         title_size -= 1
-        font = _font(title_size)
+        font = load_font(title_size)
     draw.text((pad, pad // 2), title, fill=(0, 0, 0), font=font)
     y0 = pad // 2 + size + pad // 2
     h = max(6, size - 2)
@@ -694,7 +576,7 @@ def render_heatmap(
 
     canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
     draw = ImageDraw.Draw(canvas)
-    label_font = _font(max(9, band // 4))
+    label_font = load_font(max(9, band // 4))
     for k, (image, view) in enumerate(zip(images, views, strict=True)):
         canvas.paste(Image.fromarray(image), (k * view_w, band))
         draw.text((k * view_w + 6, height - band // 3 - 8), view.label, fill=(90, 90, 90), font=label_font)
@@ -867,13 +749,13 @@ def _draw_grasp_legend(
     y = pad // 2
     for k, line in enumerate(lines):
         s = size if k == 0 else max(8, int(size * 0.9))
-        font = _font(s)
+        font = load_font(s)
         while s > 7 and draw.textlength(line, font=font) > width - 2 * pad:  # narrow figures
             s -= 1
-            font = _font(s)
+            font = load_font(s)
         draw.text((pad, y), line, fill=(0, 0, 0) if k != len(lines) - 1 else (20, 20, 120), font=font)
         y += int(size * 1.35)
-    small = _font(max(8, int(size * 0.85)))
+    small = load_font(max(8, int(size * 0.85)))
     h = max(6, size - 2)
     x = pad
     if heatmap:
@@ -991,7 +873,7 @@ def render_grasp(
 
     canvas = Image.new("RGB", (width, height), tuple(int(255 * c) for c in BACKGROUND))
     draw = ImageDraw.Draw(canvas)
-    label_font = _font(max(9, band // 5))
+    label_font = load_font(max(9, band // 5))
     for k, (image, view) in enumerate(zip(images, views, strict=True)):
         canvas.paste(Image.fromarray(image), (k * view_w, band))
         xy = (k * view_w + 6, height - band // 4 - 8)

@@ -54,15 +54,13 @@ from pipeline.figures import (
     MARK_RGBA,
     RED_HIGH,
     RED_LOW,
-    PosedGeom,
     color_scale,
     finger_bodies,
     grasp_caption,
-    hand_joint_values,
     heatmap_face_groups,
-    posed_hand_geoms,
 )
 from pipeline.heatmap_surface import HeatmapSurface, heatmap_surface
+from pipeline.posed_hand import PosedGeom, hand_joint_values, posed_hand_geoms
 from stages.artifacts import REACH_OUTCOMES, ApproachSamples, Grasps, Heatmap, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -97,7 +95,7 @@ def grasp_order(grasps: Grasps, max_grasps: int = MAX_GRASPS) -> np.ndarray:
     return order[: max(0, int(max_grasps))]
 
 
-def _rgba8(rgb: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+def rgba8(rgb: np.ndarray, alpha: float = 1.0) -> np.ndarray:
     """uint8 RGBA (n, 4) of RGB (n, 3) in [0, 1]."""
     rgb = np.atleast_2d(np.asarray(rgb, dtype=np.float64))
     out = np.concatenate([rgb, np.full((len(rgb), 1), alpha)], axis=1)
@@ -115,7 +113,7 @@ def point_colors(reach: ReachMap) -> np.ndarray:
     """uint8 RGBA (N, 4) of the approach points: yellow-to-red by normalised score, unreachable grey."""
     rgb = color_scale(np.asarray(reach.score_normalised), POINT_LOW, POINT_HIGH)
     rgb[~np.asarray(reach.reachable, dtype=bool)] = UNREACHABLE
-    return _rgba8(rgb)
+    return rgba8(rgb)
 
 
 def placement_order(reach: ReachMap, max_placements: int = MAX_PLACEMENTS) -> np.ndarray:
@@ -125,7 +123,7 @@ def placement_order(reach: ReachMap, max_placements: int = MAX_PLACEMENTS) -> np
     return order[: max(0, int(max_placements))]
 
 
-def _log_geoms(
+def log_geoms(
     rec: rr.RecordingStream,
     entity: str,
     geoms: list[PosedGeom],
@@ -143,7 +141,7 @@ def _log_geoms(
     }
     for g in geoms:
         by_kind[kinds[mujoco.mjtGeom(g.type)]].append(g)
-    color = _rgba8(np.array(rgba[:3]), rgba[3])[0]
+    color = rgba8(np.array(rgba[:3]), rgba[3])[0]
     solid = rr.components.FillMode.Solid
     for kind, items in by_kind.items():
         quats = [_quat_xyzw(g.T[:3, :3]) for g in items]
@@ -367,7 +365,7 @@ def _log_plan(
     vertices = np.asarray(surface.vertices, dtype=np.float32)[faces.ravel()]
     colors = np.zeros((len(faces), 4), dtype=np.uint8)
     for group in heatmap_face_groups(faces, surface.score, surface.refined):
-        colors[group.faces] = _rgba8(np.array(group.rgba[:3]))[0]
+        colors[group.faces] = rgba8(np.array(group.rgba[:3]))[0]
     rec.log(
         "object/combined",
         rr.Mesh3D(
@@ -401,8 +399,8 @@ def _log_plan(
         T = np.asarray(grasps.T_object_palm[i], dtype=np.float64)
         rec.log("grasp/palm", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), axes)
         geoms = posed_hand_geoms(hand, grasp_joint_values(hand, grasps, int(i)), np.eye(4))
-        _log_geoms(rec, "grasp/palm/hand", [g for g in geoms if g.body not in bodies])
-        _log_geoms(rec, "grasp/palm/finger", [g for g in geoms if g.body in bodies], FUNCTIONAL_FINGER_RGBA)
+        log_geoms(rec, "grasp/palm/hand", [g for g in geoms if g.body not in bodies])
+        log_geoms(rec, "grasp/palm/finger", [g for g in geoms if g.body in bodies], FUNCTIONAL_FINGER_RGBA)
         rec.log("grasp/info", rr.TextLog("; ".join(grasp_caption(obj, hand, grasps, int(i)))))
         if contact_distance is not None:
             contacts = grasp_contacts(hand, samples, grasps, int(i), contact_distance)
@@ -419,7 +417,7 @@ def log_function_marks(rec: rr.RecordingStream, obj: ObjectModel, root: str, dia
     the mesh's bounding-box diagonal, scales the marks."""
     p = np.asarray(obj.functional_point, dtype=np.float64)
     t = np.asarray(obj.function_direction, dtype=np.float64)
-    mark = _rgba8(np.array(MARK_RGBA[:3]))
+    mark = rgba8(np.array(MARK_RGBA[:3]))
     rec.log(f"{root}/functional_point", rr.Points3D([p], radii=0.012 * diag, colors=mark), static=True)
     length = 0.16 * diag
     rec.log(
@@ -446,11 +444,11 @@ def _log_all(
     diag = float(np.linalg.norm(mesh.extents))
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    blue = _rgba8(color_scale(surface.score, BLUE_LOW, BLUE_HIGH))
+    blue = rgba8(color_scale(surface.score, BLUE_LOW, BLUE_HIGH))
     refined = surface.refined
     red_rgb = color_scale(refined, RED_LOW, RED_HIGH)
     red_rgb[~(refined > 0)] = OUTSIDE
-    for entity, colors in (("object/heatmap", blue), ("object/refined", _rgba8(red_rgb))):
+    for entity, colors in (("object/heatmap", blue), ("object/refined", rgba8(red_rgb))):
         rec.log(
             entity,
             rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_normals=normals, vertex_colors=colors),
@@ -498,7 +496,7 @@ def _log_all(
         T = np.asarray(reach.T_object_palm[i], dtype=np.float64)
         rec.log("placement/palm", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), axes)
         q = hand_joint_values(hand, reach, int(i))
-        _log_geoms(rec, "placement/palm/hand", posed_hand_geoms(hand, q, np.eye(4)))
+        log_geoms(rec, "placement/palm/hand", posed_hand_geoms(hand, q, np.eye(4)))
         rec.log("placement/point", rr.Points3D([points[i]], radii=0.008 * diag, colors=colors[i]))
         joints = ", ".join(f"{nm} {v:.2f}" for nm, v in zip(reach.joint_names, reach.finger_joints[i], strict=True))
         rec.log(

@@ -43,8 +43,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 from PIL import Image, ImageDraw
 
-from pipeline.figures import PosedGeom, _ensure_egl, _font
-from pipeline.recording import _log_geoms, _rgba8, log_function_marks
+from pipeline.figures import ensure_egl, load_font
+from pipeline.posed_hand import PosedGeom
+from pipeline.recording import log_function_marks, log_geoms, rgba8
 from stages.artifacts import SimResults
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -69,7 +70,7 @@ CAMERA_AZIMUTH = 135.0
 CAMERA_ELEVATION = -20.0
 CAMERA_MARGIN = 1.1
 CAMERA_ITERATIONS = 8
-#: Geom types drawn in the recording (as :func:`pipeline.figures.posed_hand_geoms`).
+#: Geom types drawn in the recording (as :func:`pipeline.posed_hand.posed_hand_geoms`).
 _DRAWN = {
     int(mujoco.mjtGeom.mjGEOM_SPHERE),
     int(mujoco.mjtGeom.mjGEOM_CAPSULE),
@@ -406,7 +407,7 @@ def log_tool(rec: rr.RecordingStream, obj: ObjectModel) -> float:
             vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
             triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
             vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
-            albedo_factor=_rgba8(np.array(OBJECT_RGBA[:3]))[0],
+            albedo_factor=rgba8(np.array(OBJECT_RGBA[:3]))[0],
         ),
         static=True,
     )
@@ -550,7 +551,7 @@ def _log_rollout(rec: rr.RecordingStream, frames: RolloutFrames, obj: ObjectMode
         if b == scene.palm_body:
             rec.log(entity, rr.TransformAxes3D(axis_length=0.3 * diag), static=True)
         if b in geoms:
-            _log_geoms(rec, entity, geoms[b])
+            log_geoms(rec, entity, geoms[b])
         rec.send_columns(
             entity, indexes=[times], columns=rr.Transform3D.columns(translation=pos[:, j], quaternion=_xyzw(quat[:, j]))
         )
@@ -650,7 +651,7 @@ def render_frames(frames: RolloutFrames, width: int = 480, height: int = 360) ->
     _check_frames(frames)
     if width < 16 or height < 16:
         raise ValueError(f"image size {width}x{height}: expected at least 16x16 pixels")
-    _ensure_egl()
+    ensure_egl()
     model = copy.copy(frames.model)  # the offscreen buffer size is the model's
     model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
     model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
@@ -691,7 +692,7 @@ def render_rollout_gif(
         raise ValueError(f"fps = {fps!r}: expected > 0")
     path = Path(path)
     images = render_frames(frames, width, height)
-    font = _font(max(9, height // 24))
+    font = load_font(max(9, height // 24))
     pad = max(3, height // 60)
     pictures = []
     for image, t, phase in zip(images, frames.time, frames.phase, strict=True):

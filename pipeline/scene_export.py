@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from pipeline.figures import PosedGeom, posed_hand_geoms
+from pipeline.posed_hand import PosedGeom, posed_hand_geoms
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
 

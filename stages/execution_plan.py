@@ -148,11 +148,11 @@ def servo_stiffness(hand: HandModel) -> np.ndarray:
     From the hand model's own MJCF actuators (gain kp, joint or fixed-tendon transmission ``L``): a setpoint
     ``da`` beyond where a blocked finger stands makes generalised DOF forces ``C^T L^T diag(kp) L C da``.
     """
-    from stages.sim_scene import _actuator_length_matrix
+    from stages.sim_scene import actuator_length_matrix
 
     model = hand.mj_model
     adr = np.array([model.jnt_qposadr[mujoco_joint(model, n)] for n in hand.joint_names])
-    L = _actuator_length_matrix(model, adr, hand.meta.model_path.name)
+    L = actuator_length_matrix(model, adr, hand.meta.model_path.name)
     C = hand.coupling.detach().cpu().numpy()
     kp = np.asarray(model.actuator_gainprm[:, 0], dtype=np.float64)
     LC = L @ C

@@ -414,7 +414,7 @@ def _index_scene(scene: SceneSpec, model: mujoco.MjModel, root_name: str, file_n
     mujoco.mj_kinematics(model, data)
     T_world_root = _pose(data, root_body)
     T_root_palm = np.linalg.inv(T_world_root) @ _pose(data, palm)
-    actuator_length = _actuator_length_matrix(model, hand_qpos, file_name)
+    actuator_length = actuator_length_matrix(model, hand_qpos, file_name)
     return SimScene(
         spec=scene,
         model=model,
@@ -451,7 +451,7 @@ def _pose(data: mujoco.MjData, body: int) -> np.ndarray:
     return T
 
 
-def _actuator_length_matrix(model: mujoco.MjModel, hand_qpos: np.ndarray, file_name: str) -> np.ndarray:
+def actuator_length_matrix(model: mujoco.MjModel, hand_qpos: np.ndarray, file_name: str) -> np.ndarray:
     """(nu, n_joints): actuator lengths are linear in the hand joints for joint and fixed-tendon transmissions."""
     if model.nu == 0:
         raise HandSpecError(f"hand model {file_name} has no actuators: expected position actuators for its DOF")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.figures import hand_joint_values
+from pipeline.posed_hand import hand_joint_values
 from stages.artifacts import Grasps, ReachMap
 from stages.hand_model import HandModel
 from stages.object_model import ObjectModel
@@ -33,7 +33,7 @@ def standin_grasps(
 
     The rows sit at spread-out placements among the best reachable points (farthest-point picks
     among the best ``3 * attempts * best_k`` by normalised score, from the best): the palm at
-    ``reach.T_object_palm`` and joints from :func:`pipeline.figures.hand_joint_values`, the joints
+    ``reach.T_object_palm`` and joints from :func:`pipeline.posed_hand.hand_joint_values`, the joints
     off the functional chain at ``closing`` of their range. Row ``best_k`` (attempt 1's first) is
     the only functional grasp (``success``), so it is :meth:`Grasps.best_index`; row 2 has its pad
     on the part but no force closure. ``trace_energy`` (A, C, P) are decaying

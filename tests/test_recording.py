@@ -24,11 +24,10 @@ from pipeline.figures import (
     color_scale,
     finger_bodies,
     grasp_caption,
-    hand_joint_values,
     heatmap_face_groups,
-    posed_hand_geoms,
 )
 from pipeline.heatmap_surface import heatmap_surface
+from pipeline.posed_hand import hand_joint_values, posed_hand_geoms
 from pipeline.recording import (
     GRASP_TIMELINE,
     MAX_GRASPS,
