@@ -1,6 +1,6 @@
 """The planner's search space: GraspIt's axis-angle wrist space and the eigengrasp amplitudes (paper, section V).
 
-6 + N variables, plus F optional ones (:class:`GraspSpace`):
+6 + N variables, plus F + H optional ones (:class:`GraspSpace`):
 
 - Tx, Ty, Tz: the palm body's origin relative to the object's bounding-box centre, metres,
   GraspIt's ranges and jumps ((-0.25, 0.25), (-0.25, 0.25), (-0.25, 0.35); jump 0.15);
@@ -11,7 +11,8 @@
   limits): each ranges over the amplitudes that move some DOF within its limits, with jump a
   quarter of the range (GraspIt's (-4, 4) with jump 2);
 - optionally the F DOF that drive only the functional finger, as variables of their own (range
-  their limits, jump a quarter of it) instead of following the eigengrasps.
+  their limits, jump a quarter of it) instead of following the eigengrasps, and likewise the H DOF
+  of chosen holding fingers (``plan.free_fingers``, e.g. the Shadow hand's thumb).
 
 Distances between states are GraspIt's (:func:`state_distance`).
 """
@@ -19,7 +20,8 @@ Distances between states are GraspIt's (:func:`state_distance`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -90,16 +92,23 @@ class GraspSpace:
         hand: the hand (its dtype and device are the space's).
         center: (3,) object bounding-box centre, metres: the origin of Tx, Ty, Tz.
         finger_dofs: DOF indices set by the free functional-finger variables (empty when off).
-        variables: the D = 6 + N (+ F) search variables.
+        variables: the D = 6 + N (+ F + H) search variables.
+        holding_dofs: DOF indices of the free holding fingers' variables, after the functional finger's
+            (empty by default: GraspIt's eigengrasp space).
     """
 
     hand: HandModel
     center: torch.Tensor
     finger_dofs: list[int]
     variables: SearchVariables
+    holding_dofs: list[int] = field(default_factory=list)
 
     @classmethod
-    def build(cls, hand: HandModel, center: np.ndarray, finger: str, free_finger: bool) -> GraspSpace:
+    def build(
+        cls, hand: HandModel, center: np.ndarray, finger: str, free_finger: bool, free_fingers: Sequence[str] = ()
+    ) -> GraspSpace:
+        """The space about ``center`` (3,) m: the wrist, the eigengrasp amplitudes, with ``free_finger`` the own DOF
+        of the functional finger ``finger``, and the own DOF of the holding fingers ``free_fingers`` (names)."""
         dt, dev = hand.dtype, hand.device
         names = ["Tx", "Ty", "Tz", "theta", "phi", "alpha"]
         lo = [s[0] for s in TRANSLATION_SPACE] + [s[0] for s in ROTATION_SPACE]
@@ -114,7 +123,8 @@ class GraspSpace:
             jump.append(POSTURE_JUMP_FRACTION * float(e_hi[k] - e_lo[k]))
             circ.append(False)
         dofs = hand.own_dofs(finger) if free_finger else []
-        for d in dofs:
+        holding = [d for f in free_fingers if f != finger for d in hand.own_dofs(f) if d not in dofs]
+        for d in dofs + holding:
             names.append(f"dof:{hand.dof_names[d]}")
             lo.append(float(hand.a_lower[d]))
             hi.append(float(hand.a_upper[d]))
@@ -122,18 +132,23 @@ class GraspSpace:
             circ.append(False)
         t = lambda v: torch.tensor(v, dtype=dt, device=dev)  # noqa: E731
         variables = SearchVariables(tuple(names), t(lo), t(hi), t(jump), torch.tensor(circ, device=dev))
-        return cls(hand, t(np.asarray(center, dtype=np.float64)), dofs, variables)
+        return cls(hand, t(np.asarray(center, dtype=np.float64)), dofs, variables, holding)
 
     @property
     def n_eigen(self) -> int:
         return len(self.hand.eigen_names)
+
+    @property
+    def free_dofs(self) -> list[int]:
+        """DOF indices of the variables after the amplitudes: the functional finger's, then the holding fingers'."""
+        return self.finger_dofs + self.holding_dofs
 
     def with_hand(self, hand: HandModel) -> GraspSpace:
         """The same space over another copy of the hand (e.g. another dtype)."""
         v = self.variables
         conv = lambda x: x.to(dtype=hand.dtype, device=hand.device)  # noqa: E731
         variables = SearchVariables(v.names, conv(v.lower), conv(v.upper), conv(v.jump), v.circular.to(hand.device))
-        return GraspSpace(hand, conv(self.center), self.finger_dofs, variables)
+        return GraspSpace(hand, conv(self.center), self.finger_dofs, variables, self.holding_dofs)
 
     def decode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """States (B, D) -> palm poses T_object_palm (B, 4, 4), DOF (B, n_dof) and joints (B, n_joints)."""
@@ -145,9 +160,10 @@ class GraspSpace:
         T[:, :3, 3] = x[:, :3] + self.center
         T[:, 3, 3] = 1.0
         a = hand.dofs_from_eigen(x[:, 6 : 6 + self.n_eigen])
-        if self.finger_dofs:
+        free = self.free_dofs
+        if free:
             a = a.clone()
-            a[:, self.finger_dofs] = x[:, 6 + self.n_eigen :]
+            a[:, free] = x[:, 6 + self.n_eigen :]
         q = hand.clamp_joints(hand.joints_from_dofs(a))
         return T, a, q
 
@@ -157,12 +173,13 @@ class GraspSpace:
         trans = T_object_palm[:, :3, 3] - self.center.cpu().numpy()
         rot = axis_angle_from_rotation(T_object_palm[:, :3, :3])
         a = torch.as_tensor(dofs, dtype=hand.dtype, device=hand.device)
-        # Amplitudes: least squares over the DOF the eigengrasps drive (not the free finger's).
-        rest = [d for d in range(hand.n_dof) if d not in self.finger_dofs]
+        # Amplitudes: least squares over the DOF the eigengrasps drive (not the free fingers').
+        free = self.free_dofs
+        rest = [d for d in range(hand.n_dof) if d not in free]
         E = hand.eigen_basis[:, rest]
         e = (a[:, rest] - hand.eigen_origin[rest]) @ torch.linalg.pinv(E)
         parts = [torch.as_tensor(np.concatenate([trans, rot], axis=1), dtype=hand.dtype, device=hand.device), e]
-        if self.finger_dofs:
-            parts.append(a[:, self.finger_dofs])
+        if free:
+            parts.append(a[:, free])
         x = torch.cat(parts, dim=1)
         return torch.maximum(torch.minimum(x, v.upper), v.lower)

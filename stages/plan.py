@@ -115,6 +115,10 @@ class PlanParams:
         self_collision: check spheres of different fingers against each other.
         seed_from_reach: start chains at the reach stage's placements in the refined region.
         free_functional_finger: the functional finger's own DOF are search variables.
+        free_fingers: holding fingers (names or roles) whose own DOF are search variables too, beside the
+            eigengrasp amplitudes (GraspIt's space has none: the default); the functional finger is left out
+            of it (see ``free_functional_finger``). ``("th",)`` frees the Shadow hand's thumb from the
+            synergies (README, "Freeing the thumb").
         refine_functional: before closing, re-solve the functional finger onto the part where it is
             off it (:func:`stages.grasp_finishing.refine_functional_finger`).
         track_functional: pad IK iterations per evaluated state that hold the free functional finger on
@@ -168,6 +172,7 @@ class PlanParams:
     self_collision: bool = True
     seed_from_reach: bool = True
     free_functional_finger: bool = True
+    free_fingers: tuple[str, ...] = ()
     refine_functional: bool = True
     track_functional: int = 3
     approach_distance: float = 0.01
@@ -209,6 +214,9 @@ class PlanParams:
         weights = cfg.get("weights")
         if weights is not None:
             weights = EnergyWeights.from_mapping(weights, "plan.weights").__dict__
+        free = cfg.get("free_fingers")
+        if not isinstance(free, Sequence) or isinstance(free, str) or not all(isinstance(f, str) for f in free):
+            raise ConfigError(f"plan.free_fingers = {free!r}: expected a list of finger names or roles, e.g. [th]")
         params = cls(
             steps=get_int(cfg, "steps", p, minimum=10),
             chains=get_int(cfg, "chains", p, minimum=1),
@@ -230,6 +238,7 @@ class PlanParams:
             self_collision=flag("self_collision"),
             seed_from_reach=flag("seed_from_reach"),
             free_functional_finger=flag("free_functional_finger"),
+            free_fingers=tuple(free),
             refine_functional=flag("refine_functional"),
             track_functional=get_int(cfg, "track_functional", p, minimum=0),
             approach_distance=get_float(cfg, "approach_distance", p, minimum=0.0, maximum=0.1),
@@ -298,6 +307,26 @@ def start_states(
 
 
 # --- the stage ------------------------------------------------------------------------------------
+
+
+def free_holding_fingers(params: PlanParams, hand: HandModel, finger: str) -> list[str]:
+    """The fingers of ``params.free_fingers`` (names or the hand's roles) other than the functional ``finger``.
+
+    Raises:
+        ConfigError: a name that is neither a finger nor a role of the hand (one line).
+    """
+    out = []
+    for wanted in params.free_fingers:
+        name = hand.meta.roles.get(wanted, wanted)
+        if name not in hand.finger_names:
+            choices = sorted(set(hand.finger_names) | set(hand.meta.roles))
+            raise ConfigError(
+                f"plan.free_fingers: {wanted!r} is not a finger or role of hand {hand.name!r}: "
+                f"expected some of {choices}"
+            )
+        if name != finger and name not in out:
+            out.append(name)
+    return out
 
 
 def check_inputs(
@@ -475,6 +504,7 @@ def _run(
 ) -> Grasps:
     report = progress or (lambda fraction, what: None)
     weights = params.energy_weights(hand)
+    holding_free = free_holding_fingers(params, hand, finger)
     scores = check_inputs(samples, reach, heatmap, obj, hand, finger, params.omega)
     t_start = time.perf_counter()
     gen = torch.Generator().manual_seed(int(seed))
@@ -485,7 +515,7 @@ def _run(
 
     # The search runs in float32 (positions to about a micrometre), finishing in the hand's dtype.
     hand32 = HandModel(hand.meta, device=hand.device, dtype=torch.float32)
-    space = GraspSpace.build(hand, center, finger, params.free_functional_finger)
+    space = GraspSpace.build(hand, center, finger, params.free_functional_finger, holding_free)
     space32 = space.with_hand(hand32)
     energy32 = GraspEnergy(hand32, samples, scores, finger, weights, palm, params.self_collision)
 

@@ -183,7 +183,8 @@ class FunctionalTracker:
         v = self.space.variables
         out = x.clone()
         free = res.dofs[:, self.cols].to(x.dtype)
-        out[:, self.first :] = torch.maximum(torch.minimum(free, v.upper[self.first :]), v.lower[self.first :])
+        cols = slice(self.first, self.first + len(self.cols))  # the free holding fingers' variables follow
+        out[:, cols] = torch.maximum(torch.minimum(free, v.upper[cols]), v.lower[cols])
         return out
 
 

@@ -57,11 +57,15 @@ def test_eigengrasp_map_round_trips(name: str) -> None:
             assert torch.allclose(hand.dofs_from_eigen(x0), hand.dofs_from_eigen(x1))
 
 
-@pytest.mark.parametrize(("name", "finger", "free"), [("shadow", "ff", True), ("shadow", "th", False), ("barrett", "f1", True)])
-def test_space_encode_decode_round_trips(name: str, finger: str, free: bool) -> None:
+@pytest.mark.parametrize(
+    ("name", "finger", "free", "holding"),
+    [("shadow", "ff", True, ()), ("shadow", "th", False, ()), ("barrett", "f1", True, ()), ("shadow", "ff", True, ("th",)),
+     ("barrett", "f1", True, ("f3",))],
+)
+def test_space_encode_decode_round_trips(name: str, finger: str, free: bool, holding: tuple[str, ...]) -> None:
     hand = hand_of(name)
     center = np.array([0.01, -0.02, 0.05])
-    space = grasp_space.GraspSpace.build(hand, center, finger, free)
+    space = grasp_space.GraspSpace.build(hand, center, finger, free, holding)
     gen = torch.Generator().manual_seed(2)
     x = space.variables.uniform((64,), gen)
     x[:, :3] *= 0.2
@@ -72,9 +76,23 @@ def test_space_encode_decode_round_trips(name: str, finger: str, free: bool) -> 
     x2 = space.encode(T.numpy(), a.numpy())
     T2, a2, _ = space.decode(x2)
     assert torch.allclose(T2, T, atol=1e-10) and torch.allclose(a2, a, atol=1e-10)
+    free_names = [n.removeprefix("dof:") for n in space.variables.names[6 + space.n_eigen :]]
+    assert space.free_dofs == [hand.dof_names.index(n) for n in free_names]
     if free:
-        assert space.finger_dofs == [hand.dof_names.index(n) for n in space.variables.names[6 + space.n_eigen :]
-                                     for n in [n.removeprefix("dof:")]]
+        assert space.finger_dofs == hand.own_dofs(finger)
         assert "spread" not in [hand.dof_names[d] for d in space.finger_dofs]  # shared DOF stay eigengrasp-driven
+    # A free holding finger's DOF take the state's values, the others follow the amplitudes.
+    assert space.holding_dofs == [d for f in holding for d in hand.own_dofs(f)]
+    if holding:
+        np.testing.assert_array_equal(a[:, space.holding_dofs].numpy(), x[:, 6 + space.n_eigen + len(space.finger_dofs) :])
+        eigen_only = [d for d in range(hand.n_dof) if d not in space.free_dofs]
+        driven = hand.dofs_from_eigen(x[:, 6 : 6 + space.n_eigen])
+        assert torch.allclose(a[:, eigen_only], driven[:, eigen_only])
+
+
+def test_a_free_holding_finger_that_is_functional_adds_nothing() -> None:
+    hand = hand_of("shadow")
+    space = grasp_space.GraspSpace.build(hand, np.zeros(3), "th", True, ("th", "mf"))
+    assert space.finger_dofs == hand.own_dofs("th") and space.holding_dofs == hand.own_dofs("mf")
 
 

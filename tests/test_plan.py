@@ -55,6 +55,7 @@ def test_config_group_parses_and_paper_setting() -> None:
         ({"chains": 1.5}, "plan.chains = 1.5"),
         ({"rank": "best"}, "plan.rank = 'best'"),
         ({"seed_from_reach": "yes"}, "plan.seed_from_reach = 'yes'"),
+        ({"free_fingers": "th"}, "plan.free_fingers = 'th'"),
         ({"temperature": 3}, "unknown key 'temperature'"),
     ],
 )
@@ -238,6 +239,7 @@ def test_pipeline_plans_caches_and_stores_grasps(box_case: dict[str, Any], tmp_p
         (["plan.weights={alpha:0.9,beta:0.2,gamma:0.1}"], ConfigError, "sum to 1.2"),
         (["plan.weights={alpha:1.1,beta:-0.2,gamma:0.1}"], ConfigError, "plan.weights.beta = -0.2"),
         (["functional_finger=pinky"], StageInputError, "functional finger 'pinky' is not a role or finger"),
+        (["plan.free_fingers=[th,pinky]"], ConfigError, "plan.free_fingers: 'pinky' is not a finger or role"),
     ],
 )
 def test_bad_input_writes_nothing(

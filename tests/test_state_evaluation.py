@@ -127,3 +127,30 @@ def test_annealed_states_are_never_in_collision(box_case: dict[str, Any]) -> Non
     assert float(overlap[:, cross].max()) <= tol + 0.003
 
 
+
+
+def test_the_tracker_moves_the_functional_finger_only(box_case: dict[str, Any]) -> None:
+    """With the thumb free too, the tracker's pad IK brings the index pad toward the button (plain forward
+    kinematics) and leaves the wrist, the amplitudes and the thumb's variables as they were."""
+    c = box_case
+    hand = c["hand"]
+    space = grasp_space.GraspSpace.build(hand, c["obj"].mesh.bounds.mean(0), "ff", True, ("th",))
+    gen = torch.Generator().manual_seed(5)
+    x = plan.start_states(space, plan.PlanParams(), c["samples"], c["reach"], c["heatmap"].point_refined, 16, gen)
+    first, F = 6 + space.n_eigen, len(space.finger_dofs)
+    v = space.variables
+    # The index bent 0.2 rad off its reach solutions (the pad about 1 cm further off), the thumb anywhere.
+    x[:, first : first + F] = torch.minimum(x[:, first : first + F] + 0.2, v.upper[first : first + F])
+    x[:, first + F :] = v.uniform((16,), gen)[:, first + F :]
+    y = state_evaluation.FunctionalTracker(space, "ff", c["obj"], 3)(x)
+    assert torch.equal(y[:, :first], x[:, :first]) and torch.equal(y[:, first + F :], x[:, first + F :])
+    point = torch.as_tensor(c["obj"].functional_point, dtype=f64)
+    ff = hand.finger_index("ff")
+
+    def pad_distance(states: torch.Tensor) -> torch.Tensor:
+        T, _, q = space.decode(states)
+        return torch.linalg.norm(hand.pads(q, T).position[:, ff] - point, dim=-1)
+
+    # Back to within the meeting disc's reach of the point (the pad meets the part up to 1 cm from it).
+    before, after = pad_distance(x), pad_distance(y)
+    assert float(after.median()) < 0.7 * float(before.median()) and float(after.max()) < 0.012
