@@ -93,7 +93,7 @@ class GraspSpace:
         center: (3,) object bounding-box centre, metres: the origin of Tx, Ty, Tz.
         finger_dofs: DOF indices set by the free functional-finger variables (empty when off).
         variables: the D = 6 + N (+ F + H) search variables.
-        holding_dofs: DOF indices of the free holding fingers' variables, after the functional finger's
+        free_holding_dofs: DOF indices of the free holding fingers' variables, after the functional finger's
             (empty by default: GraspIt's eigengrasp space).
     """
 
@@ -101,7 +101,7 @@ class GraspSpace:
     center: torch.Tensor
     finger_dofs: list[int]
     variables: SearchVariables
-    holding_dofs: list[int] = field(default_factory=list)
+    free_holding_dofs: list[int] = field(default_factory=list)
 
     @classmethod
     def build(
@@ -141,14 +141,14 @@ class GraspSpace:
     @property
     def free_dofs(self) -> list[int]:
         """DOF indices of the variables after the amplitudes: the functional finger's, then the holding fingers'."""
-        return self.finger_dofs + self.holding_dofs
+        return self.finger_dofs + self.free_holding_dofs
 
     def with_hand(self, hand: HandModel) -> GraspSpace:
         """The same space over another copy of the hand (e.g. another dtype)."""
         v = self.variables
         conv = lambda x: x.to(dtype=hand.dtype, device=hand.device)  # noqa: E731
         variables = SearchVariables(v.names, conv(v.lower), conv(v.upper), conv(v.jump), v.circular.to(hand.device))
-        return GraspSpace(hand, conv(self.center), self.finger_dofs, variables, self.holding_dofs)
+        return GraspSpace(hand, conv(self.center), self.finger_dofs, variables, self.free_holding_dofs)
 
     def decode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """States (B, D) -> palm poses T_object_palm (B, 4, 4), DOF (B, n_dof) and joints (B, n_joints)."""

@@ -82,9 +82,9 @@ def test_space_encode_decode_round_trips(name: str, finger: str, free: bool, hol
         assert space.finger_dofs == hand.own_dofs(finger)
         assert "spread" not in [hand.dof_names[d] for d in space.finger_dofs]  # shared DOF stay eigengrasp-driven
     # A free holding finger's DOF take the state's values, the others follow the amplitudes.
-    assert space.holding_dofs == [d for f in holding for d in hand.own_dofs(f)]
+    assert space.free_holding_dofs == [d for f in holding for d in hand.own_dofs(f)]
     if holding:
-        np.testing.assert_array_equal(a[:, space.holding_dofs].numpy(), x[:, 6 + space.n_eigen + len(space.finger_dofs) :])
+        np.testing.assert_array_equal(a[:, space.free_holding_dofs].numpy(), x[:, 6 + space.n_eigen + len(space.finger_dofs) :])
         eigen_only = [d for d in range(hand.n_dof) if d not in space.free_dofs]
         driven = hand.dofs_from_eigen(x[:, 6 : 6 + space.n_eigen])
         assert torch.allclose(a[:, eigen_only], driven[:, eigen_only])
@@ -93,6 +93,6 @@ def test_space_encode_decode_round_trips(name: str, finger: str, free: bool, hol
 def test_a_free_holding_finger_that_is_functional_adds_nothing() -> None:
     hand = hand_of("shadow")
     space = grasp_space.GraspSpace.build(hand, np.zeros(3), "th", True, ("th", "mf"))
-    assert space.finger_dofs == hand.own_dofs("th") and space.holding_dofs == hand.own_dofs("mf")
+    assert space.finger_dofs == hand.own_dofs("th") and space.free_holding_dofs == hand.own_dofs("mf")
 
 
