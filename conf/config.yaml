@@ -75,8 +75,9 @@ plan:                       # functional eigengrasp planner, GraspIt's annealer 
   self_collision: true      # spheres of different fingers must not overlap
   seed_from_reach: true     # chains start at the reach stage's placements in the refined region
   free_functional_finger: true  # the functional finger's own DOF are search variables (false: 6 + N)
-  free_fingers: []          # holding fingers (names or roles) whose own DOF are search variables too, e.g. [th]
-                            # (the Shadow thumb; README "Freeing the thumb"); []: the eigengrasps drive them (GraspIt)
+  free_fingers: null        # holding fingers (names or roles) whose own DOF are search variables too, e.g. [th];
+                            # null: the hand's (grasp.yaml free_fingers: the Shadow thumb, README "Freeing the
+                            # thumb"); []: the eigengrasps drive every holding finger (GraspIt)
   refine_functional: true   # before closing, re-solve the functional finger onto the part (reach IK) where it is off it
   track_functional: 3       # pad IK iterations per evaluated state holding the functional finger on the part (0: off)
   approach_distance: 0.01   # before closing, move the hand along its approach axis up to this far until the palm touches, m

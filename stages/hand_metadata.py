@@ -93,6 +93,7 @@ class HandMetadata:
     functional_fingers: tuple[str, ...]
     roles: dict[str, str]
     energy_weights: dict[str, float] = field(default_factory=dict)
+    free_fingers: tuple[str, ...] = ()  # holding fingers the planner frees from the eigengrasps by default
 
 
 def _fail(path: Path, key: str, message: str) -> HandSpecError:
@@ -254,6 +255,13 @@ def load_hand_metadata(path: str | Path) -> HandMetadata:
             raise _fail(path, f"functional.roles.{role}", f"{f!r} is not a finger: expected one of {list(fingers)}")
 
     weights = _weights(path, "energy_weights", raw.get("energy_weights") or {})
+    free_raw = raw.get("free_fingers") or []
+    if not isinstance(free_raw, list | tuple):
+        raise _fail(path, "free_fingers", f"{free_raw!r}: expected a list of finger names or roles")
+    for f in free_raw:
+        if str(f) not in fingers and str(f) not in roles:
+            choices = sorted({*fingers, *roles})
+            raise _fail(path, "free_fingers", f"{f!r} is not a finger or role: expected some of {choices}")
     return HandMetadata(
         name=str(raw["name"]),
         path=path.resolve(),
@@ -269,4 +277,5 @@ def load_hand_metadata(path: str | Path) -> HandMetadata:
         functional_fingers=functional_fingers,
         roles=roles,
         energy_weights=weights,
+        free_fingers=tuple(str(f) for f in free_raw),
     )

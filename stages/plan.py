@@ -116,9 +116,9 @@ class PlanParams:
         seed_from_reach: start chains at the reach stage's placements in the refined region.
         free_functional_finger: the functional finger's own DOF are search variables.
         free_fingers: holding fingers (names or roles) whose own DOF are search variables too, beside the
-            eigengrasp amplitudes (GraspIt's space has none: the default); the functional finger is left out
-            of it (see ``free_functional_finger``). ``("th",)`` frees the Shadow hand's thumb from the
-            synergies (README, "Freeing the thumb").
+            eigengrasp amplitudes (GraspIt's space has none: ``()``); the functional finger is left out of it
+            (see ``free_functional_finger``). None: the hand's (its metadata's ``free_fingers``; the Shadow
+            hand frees its thumb from the synergies, README "Freeing the thumb").
         refine_functional: before closing, re-solve the functional finger onto the part where it is
             off it (:func:`stages.grasp_finishing.refine_functional_finger`).
         track_functional: pad IK iterations per evaluated state that hold the free functional finger on
@@ -172,7 +172,7 @@ class PlanParams:
     self_collision: bool = True
     seed_from_reach: bool = True
     free_functional_finger: bool = True
-    free_fingers: tuple[str, ...] = ()
+    free_fingers: tuple[str, ...] | None = None
     refine_functional: bool = True
     track_functional: int = 3
     approach_distance: float = 0.01
@@ -215,8 +215,13 @@ class PlanParams:
         if weights is not None:
             weights = EnergyWeights.from_mapping(weights, "plan.weights").__dict__
         free = cfg.get("free_fingers")
-        if not isinstance(free, Sequence) or isinstance(free, str) or not all(isinstance(f, str) for f in free):
-            raise ConfigError(f"plan.free_fingers = {free!r}: expected a list of finger names or roles, e.g. [th]")
+        if free is not None and (
+            not isinstance(free, Sequence) or isinstance(free, str) or not all(isinstance(f, str) for f in free)
+        ):
+            raise ConfigError(
+                f"plan.free_fingers = {free!r}: expected a list of finger names or roles, e.g. [th], "
+                "or null (the hand's)"
+            )
         params = cls(
             steps=get_int(cfg, "steps", p, minimum=10),
             chains=get_int(cfg, "chains", p, minimum=1),
@@ -238,7 +243,7 @@ class PlanParams:
             self_collision=flag("self_collision"),
             seed_from_reach=flag("seed_from_reach"),
             free_functional_finger=flag("free_functional_finger"),
-            free_fingers=tuple(free),
+            free_fingers=None if free is None else tuple(free),
             refine_functional=flag("refine_functional"),
             track_functional=get_int(cfg, "track_functional", p, minimum=0),
             approach_distance=get_float(cfg, "approach_distance", p, minimum=0.0, maximum=0.1),
@@ -310,13 +315,15 @@ def start_states(
 
 
 def free_holding_fingers(params: PlanParams, hand: HandModel, finger: str) -> list[str]:
-    """The fingers of ``params.free_fingers`` (names or the hand's roles) other than the functional ``finger``.
+    """The fingers of ``params.free_fingers`` (names or the hand's roles; None: the hand metadata's
+    ``free_fingers``) other than the functional ``finger``.
 
     Raises:
         ConfigError: a name that is neither a finger nor a role of the hand (one line).
     """
+    wanted_fingers = hand.meta.free_fingers if params.free_fingers is None else params.free_fingers
     out = []
-    for wanted in params.free_fingers:
+    for wanted in wanted_fingers:
         name = hand.meta.roles.get(wanted, wanted)
         if name not in hand.finger_names:
             choices = sorted(set(hand.finger_names) | set(hand.meta.roles))

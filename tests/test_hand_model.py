@@ -284,6 +284,8 @@ def _meta_with(tmp_path: Path, replace: tuple[str, str]) -> Path:
         (("roles: {index: ff, thumb: th}", "roles: {index: ff, thumb: lf}"), "lf"),
         (("model: shadow_lite.xml", "model: missing.xml"), "missing.xml"),
         (("count: 4", "count: 0"), "count"),
+        (("free_fingers: [th]", "free_fingers: [th, lf]"), "free_fingers: 'lf' is not a finger or role"),
+        (("free_fingers: [th]", "free_fingers: th"), "free_fingers: 'th': expected a list"),
     ],
 )
 def test_bad_metadata_gives_one_line_error(tmp_path: Path, replace: tuple[str, str], needle: str) -> None:

@@ -70,6 +70,20 @@ def test_hand_weights_are_the_papers() -> None:
     assert p.energy_weights(hand_of("barrett")) == EnergyWeights(0.6, 0.35, 0.05)
 
 
+def test_free_fingers_default_to_the_hands() -> None:
+    p = plan.PlanParams.from_config(default_plan_cfg())
+    shadow, barrett = hand_of("shadow"), hand_of("barrett")
+    assert p.free_fingers is None
+    assert plan.free_holding_fingers(p, shadow, "ff") == ["th"]  # the Shadow grasp.yaml's free thumb
+    assert plan.free_holding_fingers(p, shadow, "th") == []  # the functional thumb is free anyway
+    assert plan.free_holding_fingers(p, barrett, "f1") == []  # GraspIt's space
+    graspit = plan.PlanParams.from_config({**default_plan_cfg(), "free_fingers": []})
+    assert plan.free_holding_fingers(graspit, shadow, "ff") == []
+    roles = plan.PlanParams.from_config({**default_plan_cfg(), "free_fingers": ["thumb", "f3"]})
+    assert plan.free_holding_fingers(dataclasses.replace(roles, free_fingers=("thumb",)), shadow, "ff") == ["th"]
+    assert plan.free_holding_fingers(dataclasses.replace(roles, free_fingers=("f3",)), barrett, "f1") == ["f3"]
+
+
 # --- planning the test object ----------------------------------------------------------------------
 
 

@@ -63,3 +63,8 @@ functional:
   roles: {index: ff, thumb: th}   # object specs name a role; this maps it to a finger
 
 energy_weights: {alpha: 0.75, beta: 0.2, gamma: 0.05}   # the paper's Shadow Hand Lite weights
+
+# Holding fingers whose own DOF the planner searches beside the synergies (plan.free_fingers: null
+# reads this): the thumb, whose synergy postures push from behind the drill's grip or from the
+# fingers' side, rarely across from them (README "Freeing the thumb").
+free_fingers: [th]
