@@ -138,7 +138,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/main/outputs/regenerate/2026-12-22_02-45-51
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -173,6 +173,7 @@ hardware:
 stages: null
 seed: 0
 device: cpu
+trace: true
 functional_finger: null
 outputs:
   figures: false
@@ -229,6 +230,7 @@ plan:
   self_collision: true
   seed_from_reach: true
   free_functional_finger: true
+  free_fingers: null
   refine_functional: true
   track_functional: 3
   approach_distance: 0.01

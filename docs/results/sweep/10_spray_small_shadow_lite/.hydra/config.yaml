@@ -10,6 +10,7 @@ hardware:
 stages: null
 seed: 0
 device: cpu
+trace: true
 functional_finger: null
 outputs:
   figures: false
@@ -66,6 +67,7 @@ plan:
   self_collision: true
   seed_from_reach: true
   free_functional_finger: true
+  free_fingers: null
   refine_functional: true
   track_functional: 3
   approach_distance: 0.01

@@ -138,7 +138,7 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/main/outputs/regenerate/2026-12-22_02-45-51
     config_sources:
     - path: hydra.conf
       schema: pkg
@@ -149,7 +149,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/docs/results/sweep/14_ycb_spray_shadow_lite
+    output_dir: /work/main/outputs/regenerate/2026-12-22_02-45-51/docs/results/sweep/14_ycb_spray_shadow_lite
     choices:
       hand: shadow
       object: ycb_spray
