@@ -255,7 +255,8 @@ def load_hand_metadata(path: str | Path) -> HandMetadata:
             raise _fail(path, f"functional.roles.{role}", f"{f!r} is not a finger: expected one of {list(fingers)}")
 
     weights = _weights(path, "energy_weights", raw.get("energy_weights") or {})
-    free_raw = raw.get("free_fingers") or []
+    free_raw = raw.get("free_fingers")
+    free_raw = [] if free_raw is None else free_raw  # absent or null: none (a falsy non-list still fails)
     if not isinstance(free_raw, list | tuple):
         raise _fail(path, "free_fingers", f"{free_raw!r}: expected a list of finger names or roles")
     for f in free_raw:

@@ -286,6 +286,7 @@ def _meta_with(tmp_path: Path, replace: tuple[str, str]) -> Path:
         (("count: 4", "count: 0"), "count"),
         (("free_fingers: [th]", "free_fingers: [th, lf]"), "free_fingers: 'lf' is not a finger or role"),
         (("free_fingers: [th]", "free_fingers: th"), "free_fingers: 'th': expected a list"),
+        (("free_fingers: [th]", "free_fingers: 0"), "free_fingers: 0: expected a list"),
     ],
 )
 def test_bad_metadata_gives_one_line_error(tmp_path: Path, replace: tuple[str, str], needle: str) -> None:
