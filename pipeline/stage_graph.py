@@ -124,10 +124,10 @@ def _traced(cfg: Mapping[str, Any]) -> bool:
 def _preflight_plan(ctx: StageContext) -> None:
     """The functional finger, the energy weights (the hand's defaults when plan.weights is null) and the free
     holding fingers."""
-    finger = functional_finger(ctx)
+    finger, hand = functional_finger(ctx), ctx.require_hand()
     params = plan.PlanParams.from_config(ctx.cfg["plan"])
-    params.energy_weights(ctx.require_hand())
-    plan.free_holding_fingers(params, ctx.require_hand(), finger)
+    params.energy_weights(hand)
+    plan.free_holding_fingers(params, hand, finger)
 
 
 def _plan(ctx: StageContext, inputs: Mapping[str, Any]) -> Grasps:

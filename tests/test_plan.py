@@ -79,9 +79,8 @@ def test_free_fingers_default_to_the_hands() -> None:
     assert plan.free_holding_fingers(p, barrett, "f1") == []  # GraspIt's space
     graspit = plan.PlanParams.from_config({**default_plan_cfg(), "free_fingers": []})
     assert plan.free_holding_fingers(graspit, shadow, "ff") == []
-    roles = plan.PlanParams.from_config({**default_plan_cfg(), "free_fingers": ["thumb", "f3"]})
-    assert plan.free_holding_fingers(dataclasses.replace(roles, free_fingers=("thumb",)), shadow, "ff") == ["th"]
-    assert plan.free_holding_fingers(dataclasses.replace(roles, free_fingers=("f3",)), barrett, "f1") == ["f3"]
+    assert plan.free_holding_fingers(dataclasses.replace(p, free_fingers=("thumb",)), shadow, "ff") == ["th"]
+    assert plan.free_holding_fingers(dataclasses.replace(p, free_fingers=("f3",)), barrett, "f1") == ["f3"]
 
 
 # --- planning the test object ----------------------------------------------------------------------

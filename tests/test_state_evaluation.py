@@ -127,8 +127,6 @@ def test_annealed_states_are_never_in_collision(box_case: dict[str, Any]) -> Non
     assert float(overlap[:, cross].max()) <= tol + 0.003
 
 
-
-
 def test_the_tracker_moves_the_functional_finger_only(box_case: dict[str, Any]) -> None:
     """With the thumb free too, the tracker's pad IK brings the index pad toward the button (plain forward
     kinematics) and leaves the wrist, the amplitudes and the thumb's variables as they were."""
